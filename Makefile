@@ -1,0 +1,33 @@
+# shallowsim — `make demo` sets up .venv and runs a bundled case; `make test` runs the test suite.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup demo test test-slow bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: setup
+	$(BIN)/shallowsim run dambreak_channel_sph --out runs/dambreak_channel_sph
+	@echo "open runs/dambreak_channel_sph/dambreak_channel_sph.pvd (or .xdmf) in ParaView"
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+test-slow: setup
+	$(BIN)/python -m pytest -q -m slow
+
+bench: setup
+	$(BIN)/python benchmarks/bench_sph.py
+	$(BIN)/python benchmarks/bench_cases.py
+
+clean:
+	rm -rf runs .pytest_cache
+	find . -name __pycache__ -not -path './$(VENV)/*' -exec rm -rf {} +

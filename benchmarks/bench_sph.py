@@ -1,0 +1,108 @@
+"""SPH step throughput, scaling with N, peak memory, and the ratio to scipy's cKDTree.query_pairs.
+
+    python benchmarks/bench_sph.py [--sizes 1e4 1e5 1e6] [--threads 1 2] [--steps 5]
+
+Each (N, threads) point runs in a fresh process so peak memory is its own. The
+particles sit on a square lattice of a 2D dam break (10 m / 1 m, walls all round),
+with the source's parameters: Gaussian kernel, kappa = 2, fixed l = 2 dx. One
+"SPH step" is one evaluation of the accelerations, i.e. ghosts + neighbour grid +
+depth summation + momentum, which is what a velocity-Verlet step costs. The form is
+the default (conservative, Riemann viscosity, no correction) unless --form says otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+
+def _one(n: int, threads: int, steps: int, form: str, correction: str) -> dict:
+    import numba
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from shallowsim.geometry import Domain
+    from shallowsim.sph.solver import SPHParameters, SPHSolver
+    from shallowsim.state import ParticleState
+    from shallowsim import fields
+
+    numba.set_num_threads(threads)
+    side = int(round(n ** 0.5))
+    dx = 1.0
+    length = side * dx
+    xs = (np.arange(side) + 0.5) * dx
+    px, py = np.meshgrid(xs, xs)
+    pos = np.ascontiguousarray(np.column_stack([px.ravel(), py.ravel()]))
+    depth0 = np.where(pos[:, 0] < 0.5 * length, 10.0, 1.0)
+    n = len(pos)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    state = ParticleState(2, pos, np.zeros((n, 2)), depth0 * dx * dx, depth0.copy(), np.zeros(n),
+                          np.arange(n), g=9.81)
+    domain = Domain(2, np.array([[0, 0], [length, 0], [length, length], [0, length]], dtype=float))
+    params = SPHParameters(kernel="gaussian", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
+                           correction=correction, momentum=form)
+    solver = SPHSolver(params, domain, fields.Constant(0.0), 9.81, dx)
+    solver.initialise(state)
+    solver.accelerations(state)          # compile / warm up
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        solver.accelerations(state)
+        times.append(time.perf_counter() - t0)
+    step = float(np.median(times))
+    radius = solver.support * 2.0 * dx
+    t0 = time.perf_counter()
+    tree = cKDTree(pos)
+    pairs = tree.query_pairs(radius, output_type="ndarray")
+    kdtree = time.perf_counter() - t0
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"N": n, "threads": threads, "step_seconds": step,
+            "particle_steps_per_second": n / step, "kdtree_query_pairs_seconds": kdtree,
+            "step_over_query_pairs": step / kdtree, "pairs_per_particle": 2 * len(pairs) / n,
+            "peak_rss_MB": rss1 / 1024, "bytes_per_particle": (rss1 - rss0) * 1024 / n}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", nargs="+", type=float, default=[1e4, 1e5, 1e6])
+    ap.add_argument("--threads", nargs="+", type=int, default=[1, os.cpu_count() or 1])
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--form", default="conservative", choices=["conservative", "balanced", "source"])
+    ap.add_argument("--correction", default="none", choices=["none", "partial", "full"])
+    ap.add_argument("--one", nargs=2, type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--json", help="also write the rows to this file")
+    args = ap.parse_args()
+    if args.one:
+        print(json.dumps(_one(args.one[0], args.one[1], args.steps, args.form, args.correction)))
+        return
+    print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"python {platform.python_version()}")
+    print(f"# form={args.form} correction={args.correction}, gaussian kappa=2, fixed l = 2 dx")
+    header = f"{'N':>9} {'thr':>3} {'step ms':>9} {'particle-steps/s':>17} {'step/query_pairs':>16} " \
+             f"{'pairs/part':>10} {'peak MB':>8} {'B/particle':>10}"
+    print(header)
+    rows = []
+    for size in args.sizes:
+        for threads in sorted(set(args.threads)):
+            out = subprocess.run([sys.executable, __file__, "--one", str(int(size)), str(threads),
+                                  "--steps", str(args.steps), "--form", args.form,
+                                  "--correction", args.correction],
+                                 capture_output=True, text=True, check=True)
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            rows.append(row)
+            print(f"{row['N']:>9} {row['threads']:>3} {row['step_seconds'] * 1e3:>9.1f} "
+                  f"{row['particle_steps_per_second']:>17.3e} {row['step_over_query_pairs']:>16.2f} "
+                  f"{row['pairs_per_particle']:>10.1f} {row['peak_rss_MB']:>8.0f} "
+                  f"{row['bytes_per_particle']:>10.0f}", flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,205 @@
+"""Command-line interface: `shallowsim run | check | cases`. Click commands only; no numerics here."""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from .case import CaseError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def cases_dir() -> Path:
+    """Bundled cases: $SHALLOWSIM_CASES, else the repository's cases/ folder."""
+    env = os.environ.get("SHALLOWSIM_CASES")
+    return Path(env) if env else Path(__file__).resolve().parent.parent / "cases"
+
+
+def resolve_case(name: str) -> Path:
+    """A path to a case file, or the name of a bundled case (with or without .yaml)."""
+    path = Path(name)
+    if path.exists():
+        return path
+    for candidate in (cases_dir() / name, cases_dir() / f"{name}.yaml"):
+        if candidate.exists():
+            return candidate
+    raise CaseError(f"{name}: no such case file or bundled case (see `shallowsim cases`)")
+
+
+def _bad_input(err: Exception):
+    click.echo(f"error: {err}", err=True)
+    sys.exit(EXIT_BAD_INPUT)
+
+
+def _load(case_arg: str, overrides, method):
+    from .case import load_case
+    return load_case(resolve_case(case_arg), list(overrides), method)
+
+
+class Progress:
+    """Simulated time, step, dt and ETA on one refreshed line (a line per 10 % when not a terminal)."""
+
+    def __init__(self, end: float, enabled: bool):
+        self.end = end
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.start = time.perf_counter()
+        self.last = 0.0
+        self.last_decile = -1
+
+    def __call__(self, t: float, end: float, step: int, dt: float) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        frac = min(t / end, 1.0)
+        if self.tty:
+            if now - self.last < 0.2 and frac < 1.0:
+                return
+        else:
+            decile = int(frac * 10)
+            if decile == self.last_decile:
+                return
+            self.last_decile = decile
+        self.last = now
+        elapsed = now - self.start
+        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
+        width = 24
+        bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
+        line = (f"t = {t:10.4f} / {end:g} s  step {step:7d}  dt {dt:.3e} s  [{bar}] {100 * frac:5.1f}%  "
+                f"ETA {_hms(eta)}")
+        click.echo(("\r" + line) if self.tty else line, nl=not self.tty, err=True)
+
+    def close(self):
+        if self.enabled and self.tty:
+            click.echo("", err=True)
+
+
+def _hms(seconds: float) -> str:
+    if seconds != seconds or seconds == float("inf"):
+        return "--:--"
+    seconds = int(round(seconds))
+    return f"{seconds // 3600:d}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="shallowsim")
+def main():
+    """shallowsim: Lagrangian shallow-water simulations (SPH; NVM planned) from YAML case files."""
+
+
+_set_option = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+                           help="Override a case key by dotted path, value parsed as YAML "
+                                "(e.g. --set particles.spacing=0.5). Repeatable.")
+_method_option = click.option("--method", type=click.Choice(["sph", "nvm"]), default=None,
+                              help="Override the case's method.")
+
+
+@main.command()
+@click.argument("case")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Output folder (default runs/<case name>/).")
+@_method_option
+@_set_option
+@click.option("--threads", type=click.IntRange(1, 1024), default=None, help="Numba threads (default: all cores).")
+@click.option("--quiet", is_flag=True, help="No progress bar or summary.")
+def run(case, out_dir, method, overrides, threads, quiet):
+    """Run CASE (a YAML file or a bundled case name) and write VTU/PVD, XDMF and summary.json."""
+    try:
+        case_obj = _load(case, overrides, method)
+        from . import simulation
+        if threads:
+            import numba
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        prepared = simulation.prepare(case_obj)
+    except CaseError as err:
+        _bad_input(err)
+    out = Path(out_dir) if out_dir else Path("runs") / case_obj.name
+    if not quiet:
+        click.echo(f"{case_obj.name}: {case_obj.method.upper()}, {prepared.state.n} particles, "
+                   f"t_end = {case_obj.time.end:g} s -> {out}/", err=True)
+    progress = Progress(case_obj.time.end, not quiet)
+    summary = simulation.run(prepared, out, on_progress=progress)
+    progress.close()
+    status = summary["status"]
+    if not quiet:
+        _print_summary(summary, out)
+    if status == "completed":
+        sys.exit(EXIT_OK)
+    click.echo(f"error: {status}", err=True)
+    sys.exit(EXIT_INTERRUPTED if status.startswith("interrupted") else EXIT_FAILED)
+
+
+def _print_summary(s: dict, out: Path) -> None:
+    rate = s.get("particle_steps_per_second")
+    lines = [f"status: {s['status']}",
+             f"steps: {s['steps']}, simulated {s['end_time']:g} s in {s['wall_seconds']:.2f} s wall"
+             + (f" ({rate:.3g} particle-steps/s)" if rate else ""),
+             f"water volume: {s['initial_volume']:.10g} -> {s['final_volume']:.10g} "
+             f"(relative change {s['volume_relative_change']:.2e})"]
+    for key, val in (s.get("errors") or {}).items():
+        lines.append(f"{key}: {val:.5g}" if isinstance(val, float) else f"{key}: {val}")
+    lines.append(f"outputs: {out / (s['case'] + '.pvd')}, {out / (s['case'] + '.xdmf')}, {out / 'summary.json'}")
+    click.echo("\n".join(lines), err=True)
+
+
+@main.command()
+@click.argument("case")
+@_method_option
+@_set_option
+def check(case, method, overrides):
+    """Validate CASE and print what would run, without running it."""
+    try:
+        case_obj = _load(case, overrides, method)
+        from . import simulation
+        prepared = simulation.prepare(case_obj)
+    except CaseError as err:
+        _bad_input(err)
+    c, st = case_obj, prepared.state
+    lo, hi = c.domain.bounds
+    times = c.time.output_times()
+    dt = simulation.first_dt(prepared)
+    extent = f"[{lo[0]:g}, {hi[0]:g}]" if c.dim == 1 else f"[{lo[0]:g}, {hi[0]:g}] x [{lo[1]:g}, {hi[1]:g}]"
+    rows = [("case", c.name), ("description", c.description or "-"), ("method", c.method),
+            ("dimension", f"{c.dim}D, domain {extent}, {'length' if c.dim == 1 else 'area'} {c.domain.area:g}"),
+            ("particles", f"{st.n} ({c.particles.layout} layout, spacing {c.particles.spacing:.6g} m)"),
+            ("water volume", f"{st.total_volume:.10g}"),
+            ("time step", (f"fixed {c.time.dt:g} s" if c.time.dt is not None else
+                           f"CFL {c.time.cfl:g}, first dt {dt:.4g} s") + f", integrator {c.time.integrator}"),
+            ("outputs", f"{len(times)} (every {c.time.output_interval:g} s to {c.time.end:g} s)")]
+    if c.method == "sph":
+        s = c.sph
+        rows.append(("sph", f"{s.kernel}, l = {s.smoothing:g} x spacing ({s.smoothing_length}), "
+                            f"{s.viscosity} viscosity (alpha {s.alpha:g}), correction {s.correction}, "
+                            f"momentum {prepared.method.momentum}"))
+    if c.reference is not None:
+        rows.append(("reference", c.reference.kind))
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        click.echo(f"{k:>{width}}: {v}")
+
+
+@main.command(name="cases")
+def list_cases():
+    """List the bundled cases with a one-line description each."""
+    import yaml
+    folder = cases_dir()
+    files = sorted(folder.glob("*.yaml")) if folder.exists() else []
+    if not files:
+        click.echo(f"no bundled cases found in {folder}", err=True)
+        sys.exit(EXIT_FAILED)
+    width = max(len(f.stem) for f in files)
+    for f in files:
+        try:
+            data = yaml.safe_load(f.read_text()) or {}
+        except yaml.YAMLError:
+            data = {}
+        desc = str(data.get("description", "")).strip().splitlines()
+        click.echo(f"{f.stem:<{width}}  {desc[0] if desc else ''}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

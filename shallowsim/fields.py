@@ -1,0 +1,193 @@
+"""Bathymetry and initial conditions as vectorised functions of position.
+
+Every field is called with points of shape (N, 2) (y = 0 in 1D) and returns (N,).
+The classes hold plain, already validated parameters; `case.py` builds them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import RegularGridInterpolator
+
+from .geometry import points_in_polygon
+
+
+class Field:
+    def __call__(self, points: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    @property
+    def is_constant(self) -> bool:
+        return False
+
+
+@dataclass
+class Constant(Field):
+    value: float
+
+    def __call__(self, points):
+        return np.full(len(points), float(self.value))
+
+    @property
+    def is_constant(self):
+        return True
+
+
+@dataclass
+class Profile(Field):
+    """Piecewise-linear function of x through (x, value) points, constant beyond the ends."""
+    x: np.ndarray
+    value: np.ndarray
+
+    def __call__(self, points):
+        return np.interp(points[:, 0], self.x, self.value)
+
+
+@dataclass
+class Bump(Field):
+    """Parabolic bump: height * (1 - (d / half_width)^2) where d < half_width, else 0.
+
+    d is |x - center| for a scalar center (the 1D bump of SPEC §5, by default
+    z = 0.2 - 0.05 (x - 10)^2 on 8 <= x <= 12) or the distance to a 2D center.
+    """
+    center: np.ndarray
+    height: float = 0.2
+    half_width: float = 2.0
+
+    def __call__(self, points):
+        c = np.atleast_1d(self.center)
+        if c.size == 1:
+            d = np.abs(points[:, 0] - c[0])
+        else:
+            d = np.linalg.norm(points - c[None, :2], axis=1)
+        return np.where(d < self.half_width, self.height * (1.0 - (d / self.half_width) ** 2), 0.0)
+
+
+class Raster(Field):
+    """Gridded values with bilinear interpolation (values beyond the grid are clamped to its edge)."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, values: np.ndarray):
+        self.x, self.y, self.values = x, y, values
+        self._interp = RegularGridInterpolator((y, x), values, method="linear", bounds_error=False)
+
+    def __call__(self, points):
+        px = np.clip(points[:, 0], self.x[0], self.x[-1])
+        py = np.clip(points[:, 1], self.y[0], self.y[-1])
+        return self._interp(np.column_stack([py, px]))
+
+
+def read_raster(path: Path) -> Raster:
+    """Read an ESRI ASCII grid (.asc) or a NumPy archive (.npz with arrays x, y, z[ny, nx]).
+
+    Raises ValueError with a one-line reason on malformed files.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".npz":
+        with np.load(path) as data:
+            missing = [k for k in ("x", "y", "z") if k not in data]
+            if missing:
+                raise ValueError(f"missing array(s) {', '.join(missing)} (need x, y, z)")
+            x, y, z = (np.asarray(data[k], dtype=float) for k in ("x", "y", "z"))
+    elif path.suffix.lower() == ".asc":
+        header = {}
+        with open(path) as fh:
+            lines = fh.readlines()
+        k = 0
+        while k < len(lines) and lines[k].split() and lines[k].split()[0].isalpha():
+            key, val = lines[k].split()[:2]
+            header[key.lower()] = float(val)
+            k += 1
+        for key in ("ncols", "nrows", "cellsize"):
+            if key not in header:
+                raise ValueError(f"ESRI grid header lacks {key}")
+        ncols, nrows, cs = int(header["ncols"]), int(header["nrows"]), header["cellsize"]
+        grid = np.array(" ".join(lines[k:]).split(), dtype=float)
+        if grid.size != ncols * nrows:
+            raise ValueError(f"ESRI grid has {grid.size} values, header says {nrows} x {ncols}")
+        grid = grid.reshape(nrows, ncols)[::-1]  # file rows run north to south
+        if "xllcenter" in header:
+            x0, y0 = header["xllcenter"], header["yllcenter"]
+        else:
+            x0, y0 = header.get("xllcorner", 0.0) + cs / 2, header.get("yllcorner", 0.0) + cs / 2
+        nodata = header.get("nodata_value")
+        if nodata is not None and np.any(grid == nodata):
+            raise ValueError("ESRI grid contains NODATA cells; fill them before use")
+        x = x0 + cs * np.arange(ncols)
+        y = y0 + cs * np.arange(nrows)
+        z = grid
+    else:
+        raise ValueError("raster files must be .asc (ESRI ASCII grid) or .npz (x, y, z)")
+    if x.ndim != 1 or y.ndim != 1 or z.shape != (len(y), len(x)):
+        raise ValueError(f"z must have shape (len(y), len(x)) = ({len(y)}, {len(x)}), got {z.shape}")
+    if len(x) < 2 or len(y) < 2 or np.any(np.diff(x) <= 0) or np.any(np.diff(y) <= 0):
+        raise ValueError("x and y must be increasing with at least two values each")
+    if not np.all(np.isfinite(z)):
+        raise ValueError("z contains non-finite values")
+    return Raster(x, y, z)
+
+
+@dataclass
+class DamBreak(Field):
+    """Two states separated by the line s = position, s = x · direction; optional linear ramp of width `ramp`."""
+    position: float
+    upstream: float
+    downstream: float
+    direction: np.ndarray
+    ramp: float = 0.0
+
+    def __call__(self, points):
+        d = np.asarray(self.direction, dtype=float)
+        s = points[:, :2] @ (d / np.linalg.norm(d)) - self.position
+        if self.ramp > 0:
+            w = np.clip(s / self.ramp + 0.5, 0.0, 1.0)
+        else:
+            w = (s > 0).astype(float)
+        return self.upstream + (self.downstream - self.upstream) * w
+
+
+@dataclass
+class Column(Field):
+    """Circular column: `inside` within `radius` of `center`, `outside` beyond; optional radial ramp."""
+    center: np.ndarray
+    radius: float
+    inside: float
+    outside: float
+    ramp: float = 0.0
+
+    def __call__(self, points):
+        r = np.linalg.norm(points[:, :2] - np.asarray(self.center, dtype=float)[None, :], axis=1) - self.radius
+        if self.ramp > 0:
+            w = np.clip(r / self.ramp + 0.5, 0.0, 1.0)
+        else:
+            w = (r > 0).astype(float)
+        return self.inside + (self.outside - self.inside) * w
+
+
+@dataclass
+class Regions(Field):
+    """A default value, overridden inside each polygon in order (later regions win)."""
+    default: float
+    polygons: list
+    values: list
+
+    def __call__(self, points):
+        out = np.full(len(points), float(self.default))
+        pts = np.ascontiguousarray(points[:, :2], dtype=float)
+        for poly, val in zip(self.polygons, self.values):
+            out[points_in_polygon(pts, np.ascontiguousarray(poly, dtype=float))] = val
+        return out
+
+
+@dataclass
+class InitialState:
+    """Initial depth given directly or through the free surface (depth = max(eta - bed, 0))."""
+    depth: Field | None
+    free_surface: Field | None
+    velocity: np.ndarray
+
+    def depth_at(self, points: np.ndarray, bed: Field) -> np.ndarray:
+        if self.depth is not None:
+            return self.depth(points)
+        return np.maximum(self.free_surface(points) - bed(points), 0.0)

@@ -1,0 +1,159 @@
+"""The time loop: integrators (Newmark predictor–corrector, forward Euler), CFL, output schedule.
+
+The loop knows a method only through four calls: `accelerations(state, velocity)`,
+`stable_dt(state, cfl)`, `constrain(state, velocity)` (keep particles inside after a
+position update) and, optionally, `check(state)`.
+"""
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+class SimulationFailure(RuntimeError):
+    """The run went numerically wrong; the message says where and when."""
+
+
+@dataclass
+class Newmark:
+    """Explicit Newmark predictor–corrector (SPEC §4, (5.41)/(5.42)).
+
+    Predictor x~ = x + dt u + dt^2 (1/2 - beta) a, u~ = u + dt (1 - gamma) a; the
+    acceleration a+ is evaluated at (x~, u~); corrector x+ = x~ + beta dt^2 a+,
+    u+ = u~ + gamma dt a+. beta = 0, gamma = 1/2 (the default) is velocity Verlet:
+    second order, one evaluation per step, and a+ belongs to the final positions.
+    beta = 1/4 is the source's trapezoidal choice made explicit (a+ at the predictor).
+    """
+    beta: float = 0.0
+    gamma: float = 0.5
+
+    def step(self, state, acc, dt, method):
+        state.position += dt * state.velocity + (0.5 - self.beta) * dt * dt * acc
+        u_pred = state.velocity + (1.0 - self.gamma) * dt * acc
+        method.constrain(state, u_pred)
+        acc_new = method.accelerations(state, u_pred)
+        if self.beta != 0.0:
+            state.position += self.beta * dt * dt * acc_new
+        state.velocity[:] = u_pred + self.gamma * dt * acc_new
+        return acc_new
+
+
+@dataclass
+class Euler:
+    """Forward Euler: x+ = x + dt u, u+ = u + dt a(x, u). First order; for comparison."""
+
+    def step(self, state, acc, dt, method):
+        state.position += dt * state.velocity
+        state.velocity += dt * acc
+        method.constrain(state, state.velocity)
+        return method.accelerations(state, state.velocity)
+
+
+def make_integrator(spec):
+    if spec.integrator == "euler":
+        return Euler()
+    return Newmark(spec.newmark_beta, spec.newmark_gamma)
+
+
+def apply_friction(state, dt: float, manning: float, g: float) -> None:
+    """Manning friction, implicit in time (SPEC §1): u <- u / (1 + dt g n^2 |u| / h^(4/3))."""
+    if manning <= 0:
+        return
+    speed = np.linalg.norm(state.velocity, axis=1)
+    factor = 1.0 + dt * g * manning * manning * speed / np.maximum(state.depth, 1e-12) ** (4.0 / 3.0)
+    state.velocity /= factor[:, None]
+
+
+@dataclass
+class LoopResult:
+    status: str                       # "completed", "failed" or "interrupted"
+    message: str
+    steps: int
+    wall_seconds: float
+    output_times: list = field(default_factory=list)
+    particle_steps: int = 0
+    startup_seconds: float = 0.0   # first evaluation and output, outside wall_seconds
+
+
+def check_state(state, method) -> str | None:
+    """A one-line description of the first bad particle, or None when the state is sound."""
+    bad = ~np.isfinite(state.position).all(axis=1)
+    what = "position is not finite"
+    if not bad.any():
+        bad = ~np.isfinite(state.velocity).all(axis=1)
+        what = "velocity is not finite"
+    if not bad.any():
+        bad = ~np.isfinite(state.depth) | (state.depth <= 0)
+        what = "depth is not positive"
+    if bad.any():
+        i = int(np.argmax(bad))
+        x, y = state.position[i]
+        value = state.depth[i] if what.startswith("depth") else None
+        detail = f" (depth {value:.6g} m)" if value is not None else ""
+        return (f"step {state.step}, t = {state.time:.6g} s: particle {int(state.particle_id[i])} "
+                f"at ({x:.6g}, {y:.6g}): {what}{detail}")
+    check = getattr(method, "check", None)
+    if check is not None:
+        problem = check(state)
+        if problem:
+            return f"step {state.step}, t = {state.time:.6g} s: {problem}"
+    return None
+
+
+def run_loop(state, method, time_spec, *, g: float, manning: float,
+             on_output: Callable[[object], None],
+             on_progress: Callable[[float, float, int, float], None] | None = None) -> LoopResult:
+    """Advance `state` to time_spec.end, calling `on_output(state)` at every output time."""
+    integrator = make_integrator(time_spec)
+    times = time_spec.output_times()
+    written = []
+    start = _time.perf_counter()
+    particle_steps = 0
+    startup = 0.0
+
+    def result(status, message):
+        wall = _time.perf_counter() - start - startup
+        return LoopResult(status, message, state.step, wall, written, particle_steps, startup)
+
+    try:
+        acc = method.accelerations(state, state.velocity)
+        problem = check_state(state, method)
+        if problem:
+            return result("failed", problem)
+        on_output(state)
+        written.append(float(state.time))
+        startup = _time.perf_counter() - start   # first evaluation (compiles on a cold cache) and output
+        next_out = 1
+        end = time_spec.end
+        while next_out < len(times):
+            if state.step >= time_spec.max_steps:
+                return result("failed", f"step {state.step}, t = {state.time:.6g} s: reached time.max_steps "
+                              f"({time_spec.max_steps}) before time.end")
+            dt = time_spec.dt if time_spec.dt is not None else method.stable_dt(state, time_spec.cfl)
+            if not np.isfinite(dt) or dt <= 1e-12 * end:
+                return result("failed", f"step {state.step}, t = {state.time:.6g} s: time step collapsed "
+                              f"to {dt:.3g} s")
+            target = times[next_out]
+            hit = state.time + dt * (1.0 + 1e-9) >= target
+            if hit:
+                dt = target - state.time
+            acc = integrator.step(state, acc, dt, method)
+            apply_friction(state, dt, manning, g)
+            state.step += 1
+            state.time = float(target) if hit else state.time + dt
+            particle_steps += state.n
+            problem = check_state(state, method)
+            if problem:
+                return result("failed", problem)
+            if hit:
+                on_output(state)
+                written.append(float(state.time))
+                next_out += 1
+            if on_progress is not None:
+                on_progress(state.time, end, state.step, dt)
+    except KeyboardInterrupt:
+        return result("interrupted", f"interrupted at step {state.step}, t = {state.time:.6g} s")
+    return result("completed", "completed")

@@ -1,0 +1,1 @@
+"""Smoothed particle hydrodynamics for the shallow-water equations (SPEC §2)."""

@@ -1,0 +1,152 @@
+"""Bucket-grid neighbour search (SPEC §2, source §5.7.1).
+
+Particles are counting-sorted by square cell, so each cell's particles are one
+contiguous run of the sorted arrays. `neighbour_list` then finds, for each query
+point i, every particle j with r_ij < max(radius_i, radius_j) (each particle has
+its own search radius; a query point may have radius 0 and then only finds the
+particles whose support covers it). Whole cells are skipped when their box is
+farther than both the query's radius and the largest radius in the cell, so the
+search is exact without sizing every cell for the largest particle. The result is
+a CSR list (offsets, neighbours) built in two parallel passes, count and fill.
+Building the grid and the list are O(N).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+
+class BucketGrid(NamedTuple):
+    order: np.ndarray       # sorted position k holds particle order[k]
+    cell_start: np.ndarray  # particles of cell c are sorted positions cell_start[c] .. cell_start[c + 1] - 1
+    ncx: int
+    ncy: int
+    xmin: float
+    ymin: float
+    cell_size: float
+
+
+@njit(cache=True)
+def _build(position, cell_size, dim):
+    n = position.shape[0]
+    xmin, xmax = position[0, 0], position[0, 0]
+    ymin, ymax = position[0, 1], position[0, 1]
+    for i in range(n):
+        x, y = position[i, 0], position[i, 1]
+        xmin, xmax = min(xmin, x), max(xmax, x)
+        ymin, ymax = min(ymin, y), max(ymax, y)
+    # keep the grid no larger than ~4 cells per particle, whatever the spread of the points
+    while True:
+        ncx = int((xmax - xmin) / cell_size) + 1
+        ncy = 1 if dim == 1 else int((ymax - ymin) / cell_size) + 1
+        if ncx * ncy <= 4 * n + 16:
+            break
+        cell_size *= 1.5
+    ncell = ncx * ncy
+    cell = np.empty(n, dtype=np.int64)
+    start = np.zeros(ncell + 1, dtype=np.int64)
+    for i in range(n):
+        cx = min(int((position[i, 0] - xmin) / cell_size), ncx - 1)
+        cy = 0 if dim == 1 else min(int((position[i, 1] - ymin) / cell_size), ncy - 1)
+        c = cy * ncx + cx
+        cell[i] = c
+        start[c + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = cell[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    return order, start, ncx, ncy, xmin, ymin, cell_size
+
+
+def build_grid(position: np.ndarray, cell_size: float, dim: int) -> BucketGrid:
+    return BucketGrid(*_build(np.ascontiguousarray(position), float(cell_size), dim))
+
+
+@njit(cache=True)
+def cell_maximum(values_sorted, cell_start):
+    """Largest value of each cell (0 for empty cells), from values in sorted order."""
+    ncell = cell_start.shape[0] - 1
+    out = np.zeros(ncell)
+    for c in range(ncell):
+        m = 0.0
+        for k in range(cell_start[c], cell_start[c + 1]):
+            m = max(m, values_sorted[k])
+        out[c] = m
+    return out
+
+
+@njit(cache=True, inline="always")
+def cell_of(x, y, xmin, ymin, cell_size, ncx, ncy):
+    cx = min(max(int(math.floor((x - xmin) / cell_size)), 0), ncx - 1)
+    cy = min(max(int(math.floor((y - ymin) / cell_size)), 0), ncy - 1)
+    return cx, cy
+
+
+@njit(cache=True, inline="always")
+def box_gap2(x, y, gx, gy, xmin, ymin, cell_size):
+    """Squared distance from (x, y) to cell (gx, gy); zero inside it."""
+    x0 = xmin + gx * cell_size
+    y0 = ymin + gy * cell_size
+    ddx = max(x0 - x, 0.0, x - (x0 + cell_size))
+    ddy = max(y0 - y, 0.0, y - (y0 + cell_size))
+    return ddx * ddx + ddy * ddy
+
+
+@njit(cache=True, inline="always")
+def _visit(xi, yi, ri, pos, radius, cell_r, cell_start, ncx, ncy, xmin, ymin, cell_size, r_max,
+           out, k):
+    """Number of neighbours of one query point; with k >= 0 also store them in out[k:]."""
+    cx, cy = cell_of(xi, yi, xmin, ymin, cell_size, ncx, ncy)
+    reach = int(math.ceil(max(ri, r_max) / cell_size))  # cells two steps away are >= one cell apart
+    count = 0
+    for gy in range(max(cy - reach, 0), min(cy + reach + 1, ncy)):
+        for gx in range(max(cx - reach, 0), min(cx + reach + 1, ncx)):
+            c = gy * ncx + gx
+            if cell_start[c] == cell_start[c + 1]:
+                continue
+            span = max(ri, cell_r[c])
+            if box_gap2(xi, yi, gx, gy, xmin, ymin, cell_size) >= span * span:
+                continue
+            for j in range(cell_start[c], cell_start[c + 1]):
+                dx = xi - pos[j, 0]
+                dy = yi - pos[j, 1]
+                rj = max(ri, radius[j])
+                if dx * dx + dy * dy < rj * rj:
+                    if k >= 0:
+                        out[k + count] = j
+                    count += 1
+    return count
+
+
+@njit(cache=True, parallel=True)
+def neighbour_list(query, query_radius, active, pos, radius, cell_start, ncx, ncy, xmin, ymin, cell_size):
+    """CSR list of particles j with |query_i - x_j| < max(query_radius_i, radius_j), for active queries.
+
+    `pos`/`radius` are in sorted order (the grid's); returned indices are sorted positions.
+    """
+    nq = query.shape[0]
+    cell_r = cell_maximum(radius, cell_start)
+    r_max = 0.0
+    for c in range(cell_r.shape[0]):
+        r_max = max(r_max, cell_r[c])
+    counts = np.zeros(nq + 1, dtype=np.int64)
+    dummy = np.empty(0, dtype=np.int32)
+    for i in prange(nq):
+        if active[i]:
+            counts[i + 1] = _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
+                                   ncx, ncy, xmin, ymin, cell_size, r_max, dummy, -1)
+    for i in range(nq):
+        counts[i + 1] += counts[i]
+    neighbours = np.empty(counts[nq], dtype=np.int32)
+    for i in prange(nq):
+        if active[i]:
+            _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
+                   ncx, ncy, xmin, ymin, cell_size, r_max, neighbours, counts[i])
+    return counts, neighbours

@@ -1,0 +1,284 @@
+"""Compiled particle-pair loops of the SPH method (SPEC §2).
+
+All arrays are in bucket-sorted order (see neighbours.py) and hold the real
+particles and their wall ghosts. Each loop runs over the real particles i and
+their CSR neighbour list (offsets, nbr), which holds every j within a margin of
+the supports, self included; the kernel itself cuts at the exact support. A loop
+writes nothing but entry i, so it parallelises with prange.
+
+Kernel arguments, always in this order: dim, kind, support (in units of l),
+shift (see kernels.shift), norm.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .kernels import kernel_q2
+
+# momentum forms
+CONSERVATIVE = 0   # a_i = -sum m_j (g + Pi/h_ij) grad W_ij (grad-h form with variable l)
+BALANCED = 1       # a_i = -sum V_j g (eta_j - eta_i) grad W_ij - viscosity: exact lake at rest
+SOURCE = 2         # the source's (5.38)/(5.39): -sum V_j (g (eta_i + eta_j) + Pi) grad W_ij
+# artificial viscosity
+RIEMANN = 0        # (5.40), acts whether particles approach or recede
+MONAGHAN = 1       # (5.16), only when approaching
+# kernel correction
+NO_CORRECTION = 0
+PARTIAL = 1        # grad W multiplied by the Shepard factor C
+FULL = 2           # grad (C W), with grad C
+
+
+@njit(cache=True, inline="always")
+def ipow(x, k):
+    """x**k for the small integer exponents used here, by multiplication."""
+    out = x
+    for _ in range(k - 1):
+        out *= x
+    return out
+
+
+@njit(cache=True, inline="always")
+def _gather_sums(i, l, pos, mass, offsets, nbr, dim, kind, support, shift):
+    """sum_j m_j f(q_ij) and sum_j m_j (dim f + q f') with q = r_ij / l."""
+    xi, yi = pos[i, 0], pos[i, 1]
+    inv_l2 = 1.0 / (l * l)
+    s_f = 0.0
+    s_dl = 0.0
+    for k in range(offsets[i], offsets[i + 1]):
+        j = nbr[k]
+        dx = xi - pos[j, 0]
+        dy = yi - pos[j, 1]
+        q2 = (dx * dx + dy * dy) * inv_l2
+        f, g_q = kernel_q2(kind, q2, dim, support, shift)
+        s_f += mass[j] * f
+        s_dl += mass[j] * (dim * f + q2 * g_q)
+    return s_f, s_dl
+
+
+@njit(cache=True, parallel=True)
+def density(pos, mass, nominal, smoothing, is_real, offsets, nbr, dim, kind, support, shift, norm,
+            variable, ratio, l_cap, depth, omega):
+    """Depth by summation (5.19), gathering with each particle's own smoothing length.
+
+    With `variable`, l_i = ratio * (mu_i / h_i)^(1/dim) is solved with h_i by a
+    safeguarded Newton iteration started from the previous l_i, and omega_i is the
+    grad-h factor 1 + l_i / (dim h_i) sum_j m_j dW_ij/dl. mu_i is the particle's
+    nominal volume (its mass, unless the masses were fitted; see solver._fit_masses),
+    so l follows the particle spacing. l_i stays below l_cap[i],
+    the length the neighbour list was built for; returns how many particles sit at
+    their cap, so the caller can rebuild the list with room and redo.
+    """
+    n = pos.shape[0]
+    capped = 0
+    for i in prange(n):
+        if not is_real[i]:
+            continue
+        l = smoothing[i]
+        s_f, s_dl = _gather_sums(i, l, pos, mass, offsets, nbr, dim, kind, support, shift)
+        if variable:
+            cap = l_cap[i]
+            for _ in range(50):
+                ld = ipow(l, dim)
+                h = norm * s_f / ld
+                target = nominal[i] * ipow(ratio / l, dim)
+                slope = -norm * s_dl / (ld * l) + dim * target / l   # d(h - target)/dl
+                if slope > 0:
+                    l_new = l - (h - target) / slope
+                else:  # fixed-point step where Newton has no descent direction
+                    l_new = ratio * (nominal[i] / h) ** (1.0 / dim)
+                l_new = min(max(l_new, 0.7 * l), 1.4 * l, cap)
+                done = abs(l_new - l) <= 1e-7 * l
+                l = l_new
+                s_f, s_dl = _gather_sums(i, l, pos, mass, offsets, nbr, dim, kind, support, shift)
+                if done or l == cap:
+                    break
+            if l >= cap:
+                capped += 1
+            smoothing[i] = l
+        ld = ipow(l, dim)
+        h = norm * s_f / ld
+        depth[i] = h
+        omega[i] = 1.0 - norm * s_dl / (ld * dim * h) if variable else 1.0
+    return capped
+
+
+@njit(cache=True, parallel=True)
+def shepard(pos, mass, depth, smoothing, is_real, offsets, nbr, dim, kind, support, shift, norm,
+            corr, grad_corr):
+    """Shepard factor C_i = 1 / sum_j V_j W_ij and its gradient grad C_i = -C_i^2 sum_j V_j grad W_ij."""
+    n = pos.shape[0]
+    for i in prange(n):
+        if not is_real[i]:
+            continue
+        xi, yi = pos[i, 0], pos[i, 1]
+        l = smoothing[i]
+        inv_l2 = 1.0 / (l * l)
+        s = 0.0
+        gx_sum = 0.0
+        gy_sum = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = nbr[k]
+            dx = xi - pos[j, 0]
+            dy = yi - pos[j, 1]
+            f, g_q = kernel_q2(kind, (dx * dx + dy * dy) * inv_l2, dim, support, shift)
+            v = mass[j] / depth[j]
+            s += v * f
+            gx_sum += v * g_q * dx
+            gy_sum += v * g_q * dy
+        s *= norm / ipow(l, dim)
+        gnorm = norm / ipow(l, dim + 2)
+        corr[i] = 1.0 / s
+        grad_corr[i, 0] = -gx_sum * gnorm / (s * s)
+        grad_corr[i, 1] = -gy_sum * gnorm / (s * s)
+
+
+@njit(cache=True, parallel=True)
+def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr,
+                  dim, kind, support, shift, norm, g, form, viscosity, alpha, beta, eps_rel,
+                  correction, acc):
+    """Momentum equation: free-surface (pressure) term and artificial viscosity, per form (SPEC §2).
+
+    Kernel gradients are grad_i W(r, l) = G(l) (x_i - x_j) with G = norm (f'/q) / l^(dim+2).
+    """
+    n = pos.shape[0]
+    wave_speed = np.sqrt(g * depth)
+    area = mass / depth                 # V_j = m_j / h_j
+    inv_omega = 1.0 / omega
+    eps_rel2 = 0.25 * eps_rel * eps_rel
+    for i in prange(n):
+        if not is_real[i]:
+            continue
+        xi, yi = pos[i, 0], pos[i, 1]
+        ui, vi = vel[i, 0], vel[i, 1]
+        hi, li = depth[i], smoothing[i]
+        ci = wave_speed[i]
+        zi = bed[i]
+        etai = hi + zi
+        inv_li2 = 1.0 / (li * li)
+        gnorm_i = norm / ipow(li, dim + 2)
+        ax = 0.0
+        ay = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = nbr[k]
+            dx = xi - pos[j, 0]
+            dy = yi - pos[j, 1]
+            r2 = dx * dx + dy * dy
+            if r2 == 0.0:
+                continue
+            lj = smoothing[j]
+            fi, gqi = kernel_q2(kind, r2 * inv_li2, dim, support, shift)
+            if lj == li:
+                fj, gqj, gnorm_j = fi, gqi, gnorm_i
+            else:
+                fj, gqj = kernel_q2(kind, r2 / (lj * lj), dim, support, shift)
+                gnorm_j = norm / ipow(lj, dim + 2)
+            grad_i = gnorm_i * gqi        # grad_i W(r, l_i) = grad_i * (dx, dy)
+            grad_j = gnorm_j * gqj
+            if grad_i == 0.0 and grad_j == 0.0:
+                continue
+            grad = 0.5 * (grad_i + grad_j)  # symmetrised kernel gradient
+            lsum = li + lj
+            vr = (ui - vel[j, 0]) * dx + (vi - vel[j, 1]) * dy
+            if viscosity == RIEMANN:
+                pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * vr / math.sqrt(r2 + eps_rel2 * lsum * lsum)
+            elif vr < 0.0:
+                mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
+                pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * mu + beta * mu * mu
+            else:
+                pi_ij = 0.0
+            # kernel gradient vector G used by the sums; the corrected one keeps i <-> j
+            # antisymmetry in the conservative forms and follows (5.39) literally in the source form
+            gxv = grad * dx
+            gyv = grad * dy
+            if correction != NO_CORRECTION:
+                cfac = corr[j] if form == SOURCE else 0.5 * (corr[i] + corr[j])
+                gxv *= cfac
+                gyv *= cfac
+                if correction == FULL:
+                    wbar = 0.5 * norm * (fi / ipow(li, dim) + fj / ipow(lj, dim))
+                    if form == SOURCE:
+                        gxv -= wbar * grad_corr[j, 0]
+                        gyv -= wbar * grad_corr[j, 1]
+                    else:
+                        gxv += 0.5 * wbar * (grad_corr[i, 0] - grad_corr[j, 0])
+                        gyv += 0.5 * wbar * (grad_corr[i, 1] - grad_corr[j, 1])
+            if form == CONSERVATIVE:
+                # viscous and bed terms on the symmetrised gradient; bed by the SPH difference form
+                coef = 2.0 * mass[j] * pi_ij / (hi + depth[j]) + g * area[j] * (bed[j] - zi)
+                if correction == NO_CORRECTION:
+                    p = 0.5 * g * mass[j] * (grad_i * inv_omega[i] + grad_j * inv_omega[j])
+                    ax -= p * dx + coef * gxv
+                    ay -= p * dy + coef * gyv
+                else:
+                    coef += g * mass[j]
+                    ax -= coef * gxv
+                    ay -= coef * gyv
+            elif form == BALANCED:
+                coef = g * area[j] * (depth[j] + bed[j] - etai) + 2.0 * mass[j] * pi_ij / (hi + depth[j])
+                ax -= coef * gxv
+                ay -= coef * gyv
+            else:
+                coef = area[j] * (g * (etai + depth[j] + bed[j]) + pi_ij)
+                ax -= coef * gxv
+                ay -= coef * gyv
+        acc[i, 0] = ax
+        acc[i, 1] = ay
+
+
+@njit(cache=True, parallel=True)
+def sample_depth(points, pos, mass, depth, smoothing, offsets, nbr, dim, kind, support, shift, norm, out):
+    """Shepard interpolation of the particle depths at arbitrary points.
+
+    h(p) = sum_j V_j h_j W(p - x_j, l_j) / sum_j V_j W(p - x_j, l_j), V_j = m_j / h_j:
+    exact for a uniform depth and free of the spikes that the raw scatter sum
+    sum_j m_j W shows where neighbouring smoothing lengths differ. Zero where no
+    particle reaches (dry).
+    """
+    for p in prange(points.shape[0]):
+        px, py = points[p, 0], points[p, 1]
+        num = 0.0
+        den = 0.0
+        for k in range(offsets[p], offsets[p + 1]):
+            j = nbr[k]
+            dx = px - pos[j, 0]
+            dy = py - pos[j, 1]
+            lj = smoothing[j]
+            f, _ = kernel_q2(kind, (dx * dx + dy * dy) / (lj * lj), dim, support, shift)
+            w = mass[j] / depth[j] * norm * f / ipow(lj, dim)
+            num += w * depth[j]
+            den += w
+        out[p] = num / den if den > 0 else 0.0
+
+
+@njit(cache=True)
+def kernel_matrix(pos, smoothing, source, is_real, offsets, nbr, dim, kind, support, shift, norm):
+    """COO entries of the summation operator h_i = sum_j M_ij m_source(j), ghosts folded onto their sources.
+
+    Rows and columns are real-particle indices (`source` maps sorted positions to them).
+    """
+    count = 0
+    for i in range(pos.shape[0]):
+        if is_real[i]:
+            count += offsets[i + 1] - offsets[i]
+    rows = np.empty(count, dtype=np.int64)
+    cols = np.empty(count, dtype=np.int64)
+    vals = np.empty(count)
+    k_out = 0
+    for i in range(pos.shape[0]):
+        if not is_real[i]:
+            continue
+        l = smoothing[i]
+        inv_ld = norm / ipow(l, dim)
+        for k in range(offsets[i], offsets[i + 1]):
+            j = nbr[k]
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            f, _ = kernel_q2(kind, (dx * dx + dy * dy) / (l * l), dim, support, shift)
+            rows[k_out] = source[i]
+            cols[k_out] = source[j]
+            vals[k_out] = f * inv_ld
+            k_out += 1
+    return rows, cols, vals

@@ -1,0 +1,249 @@
+"""The SPH method for the shallow-water equations (SPEC §2, source chapter 5).
+
+`SPHSolver` owns everything method-specific: smoothing lengths, wall ghosts,
+the bucket grid and neighbour list, the compiled pair loops. The time loop sees
+`initialise`, `accelerations`, `stable_dt` and `constrain`.
+
+One evaluation: mirror the particles near walls into ghosts, bucket-sort real and
+ghost particles, build the neighbour list (with room for the smoothing lengths to
+grow), sum the depths (solving l_i with h_i when l is variable), then the
+momentum equation.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import Domain
+from . import kernels, pairs
+from .parameters import SPHParameters
+from .neighbours import build_grid, neighbour_list
+
+_FORMS = {"conservative": pairs.CONSERVATIVE, "balanced": pairs.BALANCED, "source": pairs.SOURCE}
+_VISCOSITIES = {"riemann": pairs.RIEMANN, "monaghan": pairs.MONAGHAN}
+_CORRECTIONS = {"none": pairs.NO_CORRECTION, "partial": pairs.PARTIAL, "full": pairs.FULL}
+_GROWTH = 1.2   # variable l may grow by this factor within one evaluation before the list is rebuilt
+
+
+@dataclass
+class _Work:
+    """Real particles and ghosts in bucket-sorted order, with their neighbour list."""
+    order: np.ndarray       # sorted position -> index among [real particles, ghosts]
+    source: np.ndarray      # sorted position -> index of the real particle it is or mirrors
+    is_real: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    mass: np.ndarray
+    nominal: np.ndarray
+    bed: np.ndarray
+    smoothing: np.ndarray
+    l_cap: np.ndarray
+    offsets: np.ndarray
+    nbr: np.ndarray
+    depth: np.ndarray | None = None
+    omega: np.ndarray | None = None
+
+
+class SPHSolver:
+    name = "sph"
+
+    def __init__(self, params: SPHParameters, domain: Domain, bed, g: float, spacing: float):
+        self.params = params
+        self.domain = domain
+        self.dim = domain.dim
+        self.bed_field = bed
+        self.g = float(g)
+        self.spacing = float(spacing)
+        self.kind = kernels.KERNELS[params.kernel]
+        self.support = kernels.support(self.kind, params.kappa)
+        self.norm = kernels.normalisation(self.kind, self.dim, params.kappa)
+        self.shift = kernels.shift(self.kind, params.kappa)
+        self.variable = params.smoothing_length == "variable"
+        momentum = params.momentum
+        if momentum == "auto":
+            momentum = "conservative" if getattr(bed, "is_constant", False) else "balanced"
+        self.momentum = momentum
+        self.form = _FORMS[momentum]
+        self.viscosity = _VISCOSITIES[params.viscosity]
+        self.correction = _CORRECTIONS[params.correction]
+        self.smoothing_length = np.empty(0)
+        self.n_ghosts = 0
+        self.list_rebuilds = 0
+        self.wall_reflections = 0
+
+    # ------------------------------------------------------------------ set-up
+    def initialise(self, state) -> None:
+        """Smoothing lengths from the seeding spacing, depth by summation, optional mass fitting."""
+        self.smoothing_length = np.full(state.n, self.params.smoothing * self.spacing)
+        self.nominal = state.volume.copy()
+        state.bed = self.bed_field(state.position)
+        if self.params.initial_mass == "fit":
+            self._fit_masses(state)
+        self.update_depth(state)
+
+    def _fit_masses(self, state) -> None:
+        """Choose the masses so the summed depth equals the seeded depth at every particle.
+
+        The seeded depth is volume / area; where it varies quickly (a lake over a bed
+        with kinks) the kernel sum of the seeded volumes would smooth it, and a lake
+        would start out of balance. The masses solve the sparse linear system
+        sum_j m_j W(x_i - x_j, l_i) = h_i with the seeding's smoothing lengths, which
+        stay consistent because l follows the nominal (seeded) volumes, not the fitted
+        masses. Should the solve give a non-positive mass, multiplicative corrections
+        (which keep masses positive, but converge slowly) are used instead.
+        """
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.linalg import spsolve
+
+        target = state.depth.copy()
+        self.smoothing_length = self.params.smoothing * (self.nominal / target) ** (1.0 / self.dim)
+        work = self._neighbourhood(state, state.velocity)
+        rows, cols, vals = pairs.kernel_matrix(work.pos, work.smoothing, work.source, work.is_real,
+                                               work.offsets, work.nbr, *self._kernel_args())
+        matrix = csr_matrix((vals, (rows, cols)), shape=(state.n, state.n))
+        masses = spsolve(matrix.tocsc(), target)
+        if np.all(np.isfinite(masses)) and np.all(masses > 0):
+            state.volume[:] = masses
+            return
+        for _ in range(500):
+            self.update_depth(state)
+            ratio = target / state.depth
+            state.volume *= ratio
+            if np.max(np.abs(ratio - 1.0)) < 1e-13:
+                break
+
+    # ------------------------------------------------------------------ neighbourhoods
+    def _kernel_args(self):
+        return self.dim, self.kind, self.support, self.shift, self.norm
+
+    def _with_ghosts(self, state, velocity, reach):
+        """Positions, velocities and source index of the real particles followed by their ghosts."""
+        gpos, gvel, gsrc = self.domain.mirror_particles(state.position, velocity, reach)
+        self.n_ghosts = len(gsrc)
+        source = np.concatenate([np.arange(state.n), gsrc])
+        if len(gsrc) == 0:
+            return state.position, velocity, source
+        return np.concatenate([state.position, gpos]), np.concatenate([velocity, gvel]), source
+
+    def _neighbourhood(self, state, velocity) -> _Work:
+        margin = _GROWTH if self.variable else 1.0
+        l_search = margin * self.smoothing_length
+        reach = self.support * float(np.max(l_search))
+        pos, vel, source = self._with_ghosts(state, velocity, reach)
+        typical = float(np.median(l_search)) if self.variable else float(l_search[0])
+        grid = build_grid(pos, self.support * typical, self.dim)
+        order = grid.order
+        src = source[order]
+        spos = np.ascontiguousarray(pos[order])
+        is_real = order < state.n
+        radius = self.support * l_search[src]
+        offsets, nbr = neighbour_list(spos, radius, is_real, spos, radius, grid.cell_start, grid.ncx,
+                                      grid.ncy, grid.xmin, grid.ymin, grid.cell_size)
+        return _Work(order, src, is_real, spos, np.ascontiguousarray(vel[order]), state.volume[src],
+                     self.nominal[src], state.bed[src], self.smoothing_length[src], l_search[src], offsets, nbr)
+
+    def _density(self, state, work: _Work) -> int:
+        """Summation depth of the real particles, then copied to their ghosts."""
+        n_all = len(work.source)
+        depth = np.empty(n_all)
+        omega = np.ones(n_all)
+        capped = pairs.density(work.pos, work.mass, work.nominal, work.smoothing, work.is_real, work.offsets, work.nbr,
+                               *self._kernel_args(), self.variable, self.params.smoothing, work.l_cap,
+                               depth, omega)
+        owner = work.source[work.is_real]
+        state.depth[owner] = depth[work.is_real]
+        self.smoothing_length[owner] = work.smoothing[work.is_real]
+        omega_real = np.empty(state.n)
+        omega_real[owner] = omega[work.is_real]
+        # ghosts carry the depth, smoothing length and grad-h factor of their source
+        work.depth = state.depth[work.source]
+        work.smoothing = self.smoothing_length[work.source]
+        work.omega = omega_real[work.source]
+        return capped
+
+    def update_depth(self, state, velocity=None) -> _Work:
+        """Depth by summation at the current positions (rebuilding the list while some l outgrows it)."""
+        velocity = state.velocity if velocity is None else velocity
+        for _ in range(20):
+            work = self._neighbourhood(state, velocity)
+            if self._density(state, work) == 0:
+                return work
+            self.list_rebuilds += 1
+        return work
+
+    # ------------------------------------------------------------------ the method
+    def accelerations(self, state, velocity=None) -> np.ndarray:
+        """Depth by summation at the current positions, then the momentum equation (SPEC §2).
+
+        `velocity` is the velocity the viscosity sees (the predictor's, in Newmark).
+        Updates state.depth and state.bed; returns the (N, 2) accelerations.
+        """
+        velocity = state.velocity if velocity is None else velocity
+        state.bed = self.bed_field(state.position)
+        work = self.update_depth(state, velocity)
+        n_all = len(work.source)
+        corr = np.ones(n_all)
+        grad_corr = np.zeros((n_all, 2))
+        if self.correction != pairs.NO_CORRECTION:
+            corr, grad_corr = self._shepard(state, work)
+        acc = np.zeros((n_all, 2))
+        pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
+                            corr, grad_corr, work.is_real, work.offsets, work.nbr, *self._kernel_args(),
+                            self.g, self.form, self.viscosity, self.params.alpha, self.params.beta,
+                            self.params.eps, self.correction, acc)
+        out = np.empty((state.n, 2))
+        out[work.source[work.is_real]] = acc[work.is_real]
+        if self.dim == 1:
+            out[:, 1] = 0.0
+        return out
+
+    def _shepard(self, state, work: _Work):
+        """Shepard factor and its gradient for real particles; ghosts take their source's, mirrored."""
+        n_all = len(work.source)
+        corr = np.ones(n_all)
+        grad_corr = np.zeros((n_all, 2))
+        pairs.shepard(work.pos, work.mass, work.depth, work.smoothing, work.is_real, work.offsets, work.nbr,
+                      *self._kernel_args(), corr, grad_corr)
+        owner = work.source[work.is_real]
+        c_real = np.empty(state.n)
+        gc_real = np.empty((state.n, 2))
+        c_real[owner] = corr[work.is_real]
+        gc_real[owner] = grad_corr[work.is_real]
+        # mirror grad C like a velocity: the ghosts come out in the same order as in _neighbourhood
+        margin = _GROWTH if self.variable else 1.0
+        reach = self.support * margin * float(np.max(self.smoothing_length))
+        _, gc_all, _ = self._with_ghosts(state, gc_real, reach)
+        return c_real[work.source], np.ascontiguousarray(gc_all[work.order])
+
+    def stable_dt(self, state, cfl: float) -> float:
+        """dt = CFL min_i l_i / max_i (c_i + |u_i|): the CFL on the smoothing length (SPEC §4)."""
+        signal = np.sqrt(self.g * state.depth) + np.linalg.norm(state.velocity, axis=1)
+        return cfl * float(np.min(self.smoothing_length)) / float(np.max(signal))
+
+    def constrain(self, state, velocity) -> int:
+        """Reflect back any particle that crossed a wall (a safety net behind the ghosts)."""
+        n = self.domain.reflect_inside(state.position, velocity)
+        self.wall_reflections += n
+        return n
+
+    def sample_depth(self, state, points: np.ndarray) -> np.ndarray:
+        """Depth at arbitrary points by Shepard interpolation of the particle depths (walls by ghosts)."""
+        points = np.ascontiguousarray(points, dtype=float)
+        work = self.update_depth(state)
+        radius = self.support * work.smoothing
+        grid = build_grid(work.pos, self.support * float(np.median(work.smoothing)), self.dim)
+        order = grid.order
+        pos = np.ascontiguousarray(work.pos[order])
+        offsets, nbr = neighbour_list(points, np.zeros(len(points)), np.ones(len(points), dtype=np.bool_),
+                                      pos, radius[order], grid.cell_start, grid.ncx, grid.ncy, grid.xmin,
+                                      grid.ymin, grid.cell_size)
+        out = np.empty(len(points))
+        pairs.sample_depth(points, pos, work.mass[order], work.depth[order], work.smoothing[order],
+                           offsets, nbr, *self._kernel_args(), out)
+        return out
+
+    def diagnostics(self) -> dict:
+        return {"momentum_form": self.momentum, "ghost_particles": int(self.n_ghosts),
+                "neighbour_list_rebuilds": int(self.list_rebuilds),
+                "wall_reflections": int(self.wall_reflections)}

@@ -1,0 +1,28 @@
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+os.environ.setdefault("SHALLOWSIM_CASES", str(ROOT / "cases"))
+
+
+@pytest.fixture
+def cases_dir():
+    return ROOT / "cases"
+
+
+def run_in_memory(case_name_or_path, overrides=(), method=None):
+    """Run a case without writing files; returns (case, prepared, loop result)."""
+    from shallowsim.case import load_case
+    from shallowsim.cli import resolve_case
+    from shallowsim.integrate import run_loop
+    from shallowsim import simulation
+
+    case = load_case(resolve_case(str(case_name_or_path)), list(overrides), method)
+    prepared = simulation.prepare(case)
+    result = run_loop(prepared.state, prepared.method, case.time, g=case.g, manning=case.manning,
+                      on_output=lambda s: None)
+    return case, prepared, result

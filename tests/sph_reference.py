@@ -1,0 +1,119 @@
+"""Brute-force NumPy versions of the SPH sums, written independently of the compiled loops.
+
+O(N^2) in memory: for a few hundred particles only. The kernels are coded here
+from their textbook formulas (not through shallowsim.sph.kernels) so the tests
+check the compiled kernels as well as the pair loops.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def kernel(kind: str, r: np.ndarray, l, dim: int, kappa: float = 2.0):
+    """W(r, l) and dW/dr, from the formulas."""
+    q = r / l
+    if kind in ("gaussian", "gaussian_truncated"):
+        tail = math.exp(-kappa ** 2) if kind == "gaussian" else 0.0
+        if kind == "gaussian":
+            norm = 1 / (math.sqrt(math.pi) * math.erf(kappa) - 2 * kappa * tail) if dim == 1 else \
+                1 / (math.pi * (1 - (1 + kappa ** 2) * tail))
+        else:
+            norm = 1 / math.sqrt(math.pi) ** dim
+        inside = q < kappa
+        f = np.where(inside, np.exp(-q ** 2) - tail, 0.0)
+        df = np.where(inside, -2 * q * np.exp(-q ** 2), 0.0)
+    elif kind == "cubic_spline":
+        norm = 2 / 3 if dim == 1 else 10 / (7 * math.pi)
+        f = np.where(q < 1, 1 - 1.5 * q ** 2 + 0.75 * q ** 3, np.where(q < 2, 0.25 * (2 - q) ** 3, 0.0))
+        df = np.where(q < 1, -3 * q + 2.25 * q ** 2, np.where(q < 2, -0.75 * (2 - q) ** 2, 0.0))
+    elif kind == "wendland_c2":
+        t = np.clip(1 - q / 2, 0, None)
+        if dim == 1:
+            norm, f, df = 5 / 8, t ** 3 * (1.5 * q + 1), -3 * q * t ** 2
+        else:
+            norm, f, df = 7 / (4 * math.pi), t ** 4 * (2 * q + 1), -5 * q * t ** 3
+    else:
+        raise ValueError(kind)
+    return norm * f / l ** dim, norm * df / l ** (dim + 1)
+
+
+def density(pos, mass, smoothing, real, kind, dim, kappa=2.0):
+    """h_i = sum_j m_j W(|x_i - x_j|, l_i) for the real particles."""
+    r = np.linalg.norm(pos[real][:, None, :] - pos[None, :, :], axis=2)
+    w, _ = kernel(kind, r, smoothing[real][:, None], dim, kappa)
+    return w @ mass
+
+
+def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, real, *, kind, dim, g,
+                  form, viscosity, alpha, beta, eps, correction, kappa=2.0):
+    """The momentum equation of SPEC §2 for the real particles, as in pairs.accelerations."""
+    xi = pos[real][:, None, :]
+    d = xi - pos[None, :, :]                       # x_i - x_j
+    r2 = np.sum(d * d, axis=2)
+    r = np.sqrt(r2)
+    li = smoothing[real][:, None]
+    lj = smoothing[None, :]
+    wi, dwi = kernel(kind, r, li, dim, kappa)
+    wj, dwj = kernel(kind, r, lj, dim, kappa)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = np.where(r[..., None] > 0, d / r[..., None], 0.0)
+    grad_i = dwi[..., None] * e
+    grad_j = dwj[..., None] * e
+    grad = 0.5 * (grad_i + grad_j)
+    hi = depth[real][:, None]
+    hj = depth[None, :]
+    ci, cj = np.sqrt(g * hi), np.sqrt(g * hj)
+    lbar = 0.5 * (li + lj)
+    eps_abs = eps * lbar
+    vr = np.sum((vel[real][:, None, :] - vel[None, :, :]) * d, axis=2)
+    if viscosity == "riemann":
+        pi = -alpha * 0.5 * (ci + cj) * vr / np.sqrt(r2 + eps_abs ** 2)
+    else:
+        mu = lbar * vr / (r2 + eps_abs ** 2)
+        pi = np.where(vr < 0, -alpha * 0.5 * (ci + cj) * mu + beta * mu ** 2, 0.0)
+    if correction != "none":
+        ci_corr = corr[real][:, None]
+        cj_corr = corr[None, :]
+        fac = cj_corr if form == "source" else 0.5 * (ci_corr + cj_corr)
+        grad_c = grad * fac[..., None]
+        if correction == "full":
+            wbar = 0.5 * (wi + wj)
+            if form == "source":
+                grad_c = grad_c - wbar[..., None] * grad_corr[None, :, :]
+            else:
+                grad_c = grad_c + 0.5 * wbar[..., None] * (grad_corr[real][:, None, :] - grad_corr[None, :, :])
+    else:
+        grad_c = grad
+    mj = mass[None, :]
+    vj = mj / hj
+    zi, zj = bed[real][:, None], bed[None, :]
+    if form == "conservative":
+        visc = mj * pi / (0.5 * (hi + hj)) + g * vj * (zj - zi)
+        if correction == "none":
+            p = g * mj * 0.5
+            term = p[..., None] * (grad_i / omega[real][:, None, None] + grad_j / omega[None, :, None]) \
+                + visc[..., None] * grad_c
+        else:
+            term = (g * mj + visc)[..., None] * grad_c
+    elif form == "balanced":
+        coef = g * vj * (hj + zj - hi - zi) + mj * pi / (0.5 * (hi + hj))
+        term = coef[..., None] * grad_c
+    else:
+        coef = vj * (g * (hi + zi + hj + zj) + pi)
+        term = coef[..., None] * grad_c
+    term[r2 == 0] = 0.0
+    return -term.sum(axis=1)
+
+
+def shepard(pos, mass, depth, smoothing, real, kind, dim, kappa=2.0):
+    d = pos[real][:, None, :] - pos[None, :, :]
+    r = np.linalg.norm(d, axis=2)
+    w, dw = kernel(kind, r, smoothing[real][:, None], dim, kappa)
+    v = mass / depth
+    s = w @ v
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = np.where(r[..., None] > 0, d / r[..., None], 0.0)
+    grad = np.einsum("ij,ijk->ik", dw * v[None, :], e)
+    return 1 / s, -grad / s[:, None] ** 2

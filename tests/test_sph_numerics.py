@@ -1,0 +1,130 @@
+"""The compiled SPH loops against brute-force NumPy sums, and the conservation they promise."""
+import numpy as np
+import pytest
+
+import sph_reference as ref
+from shallowsim import fields
+from shallowsim.geometry import Domain
+from shallowsim.sph import pairs
+from shallowsim.sph.parameters import SPHParameters
+from shallowsim.sph.solver import SPHSolver
+from shallowsim.state import ParticleState
+
+
+def jittered_state(dim, n_side=14, spacing=1.0, seed=3, bed=None, velocity=0.3, lo=0.0):
+    rng = np.random.default_rng(seed)
+    if dim == 1:
+        x = lo + (np.arange(n_side * 4) + 0.5) * spacing
+        pos = np.column_stack([x + rng.uniform(-0.2, 0.2, len(x)) * spacing, np.zeros(len(x))])
+        domain = Domain.interval(lo, lo + len(x) * spacing)
+    else:
+        xs = lo + (np.arange(n_side) + 0.5) * spacing
+        px, py = np.meshgrid(xs, xs)
+        pos = np.column_stack([px.ravel(), py.ravel()]) + rng.uniform(-0.2, 0.2, (n_side ** 2, 2)) * spacing
+        side = lo + n_side * spacing
+        domain = Domain(2, np.array([[lo, lo], [side, lo], [side, side], [lo, side]]))
+    n = len(pos)
+    depth = 2.0 + 0.5 * np.sin(0.3 * pos[:, 0]) + (0.3 * np.cos(0.4 * pos[:, 1]) if dim == 2 else 0)
+    vel = velocity * rng.standard_normal((n, 2))
+    if dim == 1:
+        vel[:, 1] = 0
+    state = ParticleState(dim, np.ascontiguousarray(pos), vel, depth * spacing ** dim, depth.copy(),
+                          np.zeros(n), np.arange(n))
+    return state, domain, (bed or fields.Constant(0.0))
+
+
+def build(dim, params, bed=None, **kw):
+    state, domain, bed = jittered_state(dim, bed=bed, **kw)
+    solver = SPHSolver(params, domain, bed, 9.81, 1.0)
+    solver.initialise(state)
+    return state, solver
+
+
+KERNELS = ["gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2"]
+
+
+@pytest.mark.parametrize("dim", [1, 2])
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("smoothing_length", ["fixed", "variable"])
+def test_density_matches_numpy(dim, kernel, smoothing_length):
+    if kernel == "gaussian_truncated" and smoothing_length == "variable":
+        pytest.skip("a kernel with a jump at its cut-off has no well-defined variable l (rejected by case.py)")
+    params = SPHParameters(kernel=kernel, smoothing=1.5, smoothing_length=smoothing_length)
+    state, solver = build(dim, params)
+    work = solver.update_depth(state)
+    expected = ref.density(work.pos, work.mass, work.smoothing, work.is_real, kernel, dim)
+    np.testing.assert_allclose(work.depth[work.is_real], expected, rtol=1e-10)
+    if smoothing_length == "variable":  # l solves l = ratio (m / h)^(1/dim)
+        l_target = 1.5 * (work.nominal / work.depth) ** (1 / dim)
+        np.testing.assert_allclose(work.smoothing[work.is_real], l_target[work.is_real], rtol=1e-6)
+        assert np.ptp(work.smoothing[work.is_real]) > 0.05  # really variable on this layout
+
+
+CASES = [(form, visc, corr) for form in ("conservative", "balanced", "source")
+         for visc in ("riemann", "monaghan") for corr in ("none", "partial", "full")]
+
+
+@pytest.mark.parametrize("form,viscosity,correction", CASES)
+@pytest.mark.parametrize("dim", [1, 2])
+def test_accelerations_match_numpy(form, viscosity, correction, dim):
+    kernel = "wendland_c2" if dim == 2 else "gaussian"
+    params = SPHParameters(kernel=kernel, smoothing=1.4, smoothing_length="variable", viscosity=viscosity,
+                           alpha=0.8, beta=0.5, correction=correction, momentum=form)
+    bed = fields.Bump(np.array([7.0, 7.0]) if dim == 2 else np.array([20.0]), 0.3, 5.0)
+    state, solver = build(dim, params, bed=bed)
+    state.bed = bed(state.position)
+    work = solver.update_depth(state)
+    n_all = len(work.source)
+    corr, grad_corr = np.ones(n_all), np.zeros((n_all, 2))
+    if correction != "none":
+        corr, grad_corr = solver._shepard(state, work)
+        c_ref, gc_ref = ref.shepard(work.pos, work.mass, work.depth, work.smoothing, work.is_real, kernel, dim)
+        np.testing.assert_allclose(corr[work.is_real], c_ref, rtol=1e-10)
+        np.testing.assert_allclose(grad_corr[work.is_real], gc_ref, rtol=1e-8, atol=1e-12)
+    acc = np.zeros((n_all, 2))
+    pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
+                        corr, grad_corr, work.is_real, work.offsets, work.nbr, *solver._kernel_args(),
+                        9.81, solver.form, solver.viscosity, 0.8, 0.5, params.eps, solver.correction, acc)
+    expected = ref.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega,
+                                 work.bed, corr, grad_corr, work.is_real, kind=kernel, dim=dim, g=9.81,
+                                 form=form, viscosity=viscosity, alpha=0.8, beta=0.5, eps=params.eps,
+                                 correction=correction)
+    scale = np.max(np.abs(expected))
+    assert scale > 0.1
+    np.testing.assert_allclose(acc[work.is_real], expected, rtol=1e-8, atol=1e-10 * scale)
+
+
+@pytest.mark.parametrize("smoothing_length", ["fixed", "variable"])
+@pytest.mark.parametrize("viscosity", ["riemann", "monaghan"])
+def test_conservative_form_conserves_momentum(smoothing_length, viscosity):
+    """sum_i m_i a_i = 0 pair by pair: no walls in reach, so only internal forces act."""
+    params = SPHParameters(smoothing_length=smoothing_length, viscosity=viscosity, momentum="conservative")
+    state, domain, bed = jittered_state(2, lo=0.0)
+    far = Domain(2, np.array([[-100.0, -100], [100, -100], [100, 100], [-100, 100]]))
+    solver = SPHSolver(params, far, bed, 9.81, 1.0)
+    solver.initialise(state)
+    acc = solver.accelerations(state)
+    assert solver.n_ghosts == 0
+    force = state.volume[:, None] * acc
+    total = np.abs(force.sum(axis=0))
+    assert np.all(total <= 1e-12 * np.abs(force).sum(axis=0))
+    # the source's form is not antisymmetric: the same test finds a net force
+    src = SPHSolver(SPHParameters(momentum="source", smoothing_length="fixed", kernel="gaussian_truncated"),
+                    far, bed, 9.81, 1.0)
+    src.initialise(state)
+    f_src = state.volume[:, None] * src.accelerations(state)
+    assert np.abs(f_src.sum(axis=0)).max() > 1e-6 * np.abs(f_src).sum(axis=0).max()
+
+
+def test_sample_depth_reproduces_uniform_depth_and_particles():
+    params = SPHParameters()
+    state, domain, bed = jittered_state(2)
+    state.depth[:] = 1.5
+    state.volume[:] = 1.5  # spacing 1: volume = depth x 1 m^2
+    solver = SPHSolver(params, domain, bed, 9.81, 1.0)
+    solver.initialise(state)
+    pts = np.random.default_rng(0).uniform(0.0, 14.0, (200, 2))
+    h = solver.sample_depth(state, pts)
+    # Shepard interpolation of the particle depths: within their range everywhere, walls included
+    assert np.all(h >= state.depth.min() - 1e-12) and np.all(h <= state.depth.max() + 1e-12)
+    assert np.all(solver.sample_depth(state, np.array([[500.0, 500.0]])) == 0.0)  # no particle reaches
