@@ -25,6 +25,20 @@ class CaseError(ValueError):
     """A malformed or inconsistent case; the message names the key."""
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, also reading 1e-3 / 2E5 / 1.0e3 as numbers (YAML 1.2), not as text."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^(?:[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+|[-+]?\.[0-9][0-9_]*[eE][-+]?[0-9]+)$"),
+    list("-+.0123456789"))
+
+
+def _yaml(text: str):
+    return yaml.load(text, Loader=_Loader)
+
+
 # --------------------------------------------------------------------------- typed sections
 @dataclass
 class TimeSpec:
@@ -92,15 +106,24 @@ _TOP_KEYS = ("name", "description", "method", "time", "domain", "particles", "be
 METHODS = ("sph", "nvm")
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def _fail(path: str, message: str):
-    raise CaseError(f"{path}: {message}")
+    raise CaseError(_one_line(f"{path}: {message}"))
 
 
 def _check_keys(d: dict, path: str, allowed) -> None:
     for key in d:
         if not isinstance(key, str) or key not in allowed:
             close = difflib.get_close_matches(str(key), list(allowed), n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else f" (valid keys: {', '.join(allowed)})"
+            if close:
+                hint = f" (did you mean '{close[0]}'?)"
+            elif allowed:
+                hint = f" (valid keys: {', '.join(allowed)})"
+            else:
+                hint = f" ({path} takes no keys in this version)"
             _fail(f"{path}.{key}" if path else str(key), f"unknown key{hint}")
 
 
@@ -118,7 +141,8 @@ def _kind(value) -> str:
     if isinstance(value, (int, float)):
         return f"a number ({value})"
     if isinstance(value, str):
-        return f"the text '{value}'"
+        text = _one_line(value)
+        return f"the text '{text if len(text) <= 40 else text[:37] + '...'}'"
     if isinstance(value, list):
         return "a list"
     if isinstance(value, dict):
@@ -164,9 +188,11 @@ def _choice(d: dict, key: str, path: str, choices, default=None, *, required=Fal
 
 
 def _vector(value, path: str, length: int | None = None) -> np.ndarray:
-    if isinstance(value, bool) or not isinstance(value, (list, tuple)) or \
-            not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+    if isinstance(value, bool) or not isinstance(value, (list, tuple)):
         _fail(path, f"must be a list of numbers, got {_kind(value)}")
+    for k, x in enumerate(value):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            _fail(path, f"must be a list of numbers, got {_kind(x)} at position {k}")
     if length is not None and len(value) != length:
         _fail(path, f"must have {length} numbers, got {len(value)}")
     arr = np.asarray(value, dtype=float)
@@ -182,6 +208,26 @@ def _points(value, path: str, min_points: int) -> np.ndarray:
     if len(rows) < min_points:
         _fail(path, f"needs at least {min_points} points, got {len(rows)}")
     return np.array(rows)
+
+
+def _polygon(value, path: str) -> np.ndarray:
+    """A simple polygon of >= 3 distinct vertices (a repeated closing vertex is dropped)."""
+    v = _points(value, path, 3)
+    if len(v) > 3 and np.allclose(v[0], v[-1]):
+        v = v[:-1]
+    elif np.allclose(v[0], v[-1]):
+        _fail(path, "needs at least 3 distinct vertices")
+    dup = np.nonzero(np.all(np.isclose(v, np.roll(v, -1, axis=0)), axis=1))[0]
+    if len(dup):
+        _fail(f"{path}[{dup[0]}]", "repeats the next vertex (zero-length edge)")
+    # before the area test: a symmetric bow-tie has zero signed area but is a crossing, not a line
+    crossing = self_intersection(v)
+    if crossing is not None:
+        _fail(path, f"is self-intersecting: edge {crossing[0]} crosses edge {crossing[1]}")
+    extent = float(np.max(np.ptp(v, axis=0)))
+    if abs(signed_area(v)) <= 1e-12 * extent * extent:
+        _fail(path, "has zero area (collinear vertices)")
+    return v
 
 
 # --------------------------------------------------------------------------- sections
@@ -243,21 +289,7 @@ def _parse_domain(d: dict) -> Domain:
             _fail("domain.rectangle", "needs x = [min, max] and y = [min, max] with max > min")
         domain = Domain(2, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
     else:
-        v = _points(dom["polygon"], "domain.polygon", 3)
-        if len(v) > 3 and np.allclose(v[0], v[-1]):
-            v = v[:-1]
-        elif np.allclose(v[0], v[-1]):
-            _fail("domain.polygon", "needs at least 3 distinct vertices")
-        dup = np.nonzero(np.all(np.isclose(v, np.roll(v, -1, axis=0)), axis=1))[0]
-        if len(dup):
-            _fail(f"domain.polygon[{dup[0]}]", "repeats the next vertex (zero-length edge)")
-        extent = float(np.max(np.ptp(v, axis=0)))
-        if abs(signed_area(v)) <= 1e-12 * extent * extent:
-            _fail("domain.polygon", "has zero area (collinear vertices)")
-        crossing = self_intersection(v)
-        if crossing is not None:
-            _fail("domain.polygon", f"is self-intersecting: edge {crossing[0]} crosses edge {crossing[1]}")
-        domain = Domain(2, v)
+        domain = Domain(2, _polygon(dom["polygon"], "domain.polygon"))
     if "boundaries" in dom:
         nedges = 2 if domain.dim == 1 else len(domain.vertices)
         kinds = _parse_boundaries(dom["boundaries"], nedges, domain, kind)
@@ -353,6 +385,8 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
     if ftype == "bump":
         _check_keys(d, path, ("type", "center", "height", "half_width"))
         c = d.get("center", 10.0)
+        if not isinstance(c, list) and (isinstance(c, bool) or not isinstance(c, (int, float))):
+            _fail(f"{path}.center", f"must be a number (x) or [x, y], got {_kind(c)}")
         center = np.atleast_1d(_vector(c, f"{path}.center") if isinstance(c, list) else
                                _number(d, "center", path, 10.0))
         if center.size not in (1, 2):
@@ -372,10 +406,17 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
             return fields.read_raster(fpath)
         except (ValueError, OSError) as err:
             _fail(f"{path}.file", f"{fpath.name}: {err}")
+        except Exception as err:  # any other failure reading a user's file is still bad input
+            _fail(f"{path}.file", f"{fpath.name}: cannot read ({type(err).__name__}: {err})")
     if ftype == "dam_break":
         _check_keys(d, path, ("type", "position", "direction", "upstream", "downstream", "ramp"))
-        direction = _vector(d.get("direction", [1.0, 0.0]), f"{path}.direction") \
-            if isinstance(d.get("direction", [1.0, 0.0]), list) else np.array([float(_number(d, "direction", path)), 0.0])
+        raw_dir = d.get("direction", [1.0, 0.0])
+        if isinstance(raw_dir, list):
+            direction = _vector(raw_dir, f"{path}.direction")
+        elif isinstance(raw_dir, (int, float)) and not isinstance(raw_dir, bool):
+            direction = np.array([float(_number(d, "direction", path)), 0.0])
+        else:
+            _fail(f"{path}.direction", f"must be [dx, dy] (or a number, the x component), got {_kind(raw_dir)}")
         if direction.size == 1:
             direction = np.array([direction[0], 0.0])
         if direction.size != 2 or np.linalg.norm(direction) == 0:
@@ -401,8 +442,8 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
         _check_keys(reg, rp, ("polygon", "value"))
         if "polygon" not in reg:
             _fail(f"{rp}.polygon", "is required")
-        polys.append(_points(reg["polygon"], f"{rp}.polygon", 3))
-        vals.append(level(reg, "value") if not nonnegative else _nonneg(reg, "value", rp))
+        polys.append(_polygon(reg["polygon"], f"{rp}.polygon"))
+        vals.append(_nonneg(reg, "value", rp) if nonnegative else _number(reg, "value", rp, required=True))
     return fields.Regions(level(d, "default"), polys, vals)
 
 
@@ -507,13 +548,18 @@ def load_yaml(path: Path) -> dict:
         raise CaseError(f"{path}: no such case file") from None
     except OSError as err:
         raise CaseError(f"{path}: cannot read ({err.strerror})") from None
+    except UnicodeDecodeError as err:
+        raise CaseError(f"{path}: not a text file (byte {err.start} is not UTF-8)") from None
     try:
-        data = yaml.safe_load(text)
+        data = _yaml(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(err, "problem", None) or "invalid YAML"
-        raise CaseError(f"{path.name}: not valid YAML{where}: {problem}") from None
+        context, cmark = getattr(err, "context", None), getattr(err, "context_mark", None)
+        if context and cmark is not None and mark is not None and cmark.line != mark.line:
+            problem += f" ({context} opened at line {cmark.line + 1}, column {cmark.column + 1})"
+        raise CaseError(_one_line(f"{path.name}: not valid YAML{where}: {problem}")) from None
     if not isinstance(data, dict):
         raise CaseError(f"{path.name}: a case file must be a YAML mapping, got {_kind(data)}")
     return data
@@ -524,15 +570,15 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     data = _deep_copy(data)
     for item in overrides:
         if "=" not in item:
-            raise CaseError(f"--set {item}: expected KEY=VALUE")
+            raise CaseError(_one_line(f"--set {item}: expected KEY=VALUE (e.g. --set time.end=10)"))
         key, text = item.split("=", 1)
         key = key.strip()
         if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", key):
-            raise CaseError(f"--set {item}: KEY must be a dotted path like particles.spacing")
+            raise CaseError(_one_line(f"--set {item}: KEY must be a dotted path like particles.spacing"))
         try:
-            value = yaml.safe_load(text) if text.strip() else None
+            value = _yaml(text) if text.strip() else None
         except yaml.YAMLError:
-            raise CaseError(f"--set {key}: value '{text}' is not valid YAML") from None
+            raise CaseError(_one_line(f"--set {key}: value '{text}' is not valid YAML")) from None
         node = data
         parts = key.split(".")
         for k, part in enumerate(parts[:-1]):

@@ -30,9 +30,14 @@ def resolve_case(name: str) -> Path:
     raise CaseError(f"{name}: no such case file or bundled case (see `shallowsim cases`)")
 
 
-def _bad_input(err: Exception):
+def _bad_input(err: Exception | str):
     click.echo(f"error: {err}", err=True)
     sys.exit(EXIT_BAD_INPUT)
+
+
+def _interrupted(where: str):
+    click.echo(f"\ninterrupted {where}", err=True)
+    sys.exit(EXIT_INTERRUPTED)
 
 
 def _load(case_arg: str, overrides, method):
@@ -117,12 +122,27 @@ def run(case, out_dir, method, overrides, threads, quiet):
         prepared = simulation.prepare(case_obj)
     except CaseError as err:
         _bad_input(err)
+    except KeyboardInterrupt:
+        _interrupted("before the run started")
     out = Path(out_dir) if out_dir else Path("runs") / case_obj.name
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        _bad_input(f"--out {out}: cannot create the output folder ({err.strerror})")
     if not quiet:
         click.echo(f"{case_obj.name}: {case_obj.method.upper()}, {prepared.state.n} particles, "
                    f"t_end = {case_obj.time.end:g} s -> {out}/", err=True)
     progress = Progress(case_obj.time.end, not quiet)
-    summary = simulation.run(prepared, out, on_progress=progress)
+    try:
+        summary = simulation.run(prepared, out, on_progress=progress)
+    except OSError as err:
+        progress.close()
+        click.echo(f"error: writing outputs in {out}/ failed: {err.strerror or err}"
+                   + (f" ({err.filename})" if err.filename else ""), err=True)
+        sys.exit(EXIT_FAILED)
+    except KeyboardInterrupt:   # outside the time loop (which catches its own), e.g. while writing
+        progress.close()
+        _interrupted("while writing outputs")
     progress.close()
     status = summary["status"]
     if not quiet:
@@ -158,6 +178,8 @@ def check(case, method, overrides):
         prepared = simulation.prepare(case_obj)
     except CaseError as err:
         _bad_input(err)
+    except KeyboardInterrupt:
+        _interrupted("during the check")
     c, st = case_obj, prepared.state
     lo, hi = c.domain.bounds
     times = c.time.output_times()
@@ -169,7 +191,9 @@ def check(case, method, overrides):
             ("water volume", f"{st.total_volume:.10g}"),
             ("time step", (f"fixed {c.time.dt:g} s" if c.time.dt is not None else
                            f"CFL {c.time.cfl:g}, first dt {dt:.4g} s") + f", integrator {c.time.integrator}"),
-            ("outputs", f"{len(times)} (every {c.time.output_interval:g} s to {c.time.end:g} s)")]
+            ("outputs", f"{len(times)} " + (f"(every {c.time.output_interval:g} s to {c.time.end:g} s)"
+                                            if c.time.output_interval is not None else
+                                            f"(at t = {_list_times(times)} s)"))]
     if c.method == "sph":
         s = c.sph
         rows.append(("sph", f"{s.kernel}, l = {s.smoothing:g} x spacing ({s.smoothing_length}), "
@@ -180,6 +204,11 @@ def check(case, method, overrides):
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         click.echo(f"{k:>{width}}: {v}")
+
+
+def _list_times(times) -> str:
+    shown = [f"{t:g}" for t in times]
+    return ", ".join(shown if len(shown) <= 8 else shown[:4] + ["..."] + shown[-3:])
 
 
 @main.command(name="cases")

@@ -95,7 +95,8 @@ def read_raster(path: Path) -> Raster:
         with open(path) as fh:
             lines = fh.readlines()
         k = 0
-        while k < len(lines) and lines[k].split() and lines[k].split()[0].isalpha():
+        # header lines start with a key (letters and underscores: NODATA_value), data lines with a number
+        while k < len(lines) and lines[k].split() and lines[k].split()[0].replace("_", "").isalpha():
             key, val = lines[k].split()[:2]
             header[key.lower()] = float(val)
             k += 1

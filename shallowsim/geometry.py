@@ -18,15 +18,20 @@ EDGE_KINDS = ("wall", "inflow", "outflow")
 
 
 # --------------------------------------------------------------------------- polygons
+def _next(a: np.ndarray) -> np.ndarray:
+    """a[k + 1] cyclically: np.roll(a, -1) without its overhead (called once per seeding cell)."""
+    return np.concatenate((a[1:], a[:1]))
+
+
 def signed_area(vertices: np.ndarray) -> float:
     x, y = vertices[:, 0], vertices[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    return 0.5 * float(np.dot(x, _next(y)) - np.dot(_next(x), y))
 
 
 def polygon_centroid(vertices: np.ndarray) -> tuple[float, np.ndarray]:
     """Area (>= 0) and centroid of a polygon of either orientation."""
     x, y = vertices[:, 0], vertices[:, 1]
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    xn, yn = _next(x), _next(y)
     cross = x * yn - xn * y
     a = 0.5 * cross.sum()
     if abs(a) < 1e-300:
@@ -184,6 +189,24 @@ class Domain:
         return points_in_polygon(points, self.vertices)
 
     # ------------------------------------------------------------------ walls
+    def wall_distance(self, position: np.ndarray) -> np.ndarray:
+        """Distance of each point to the nearest wall edge (inf when the domain has no walls)."""
+        out = np.full(len(position), np.inf)
+        if self.dim == 1:
+            a, b = self.vertices[0, 0], self.vertices[1, 0]
+            if self.edge_kinds[0] == "wall":
+                out = np.minimum(out, np.abs(position[:, 0] - a))
+            if self.edge_kinds[1] == "wall":
+                out = np.minimum(out, np.abs(position[:, 0] - b))
+            return out
+        for k, (p0, p1, _) in enumerate(self.edges()):
+            if self.edge_kinds[k] != "wall":
+                continue
+            seg = p1 - p0
+            t = np.clip((position - p0) @ seg / (seg @ seg), 0.0, 1.0)
+            out = np.minimum(out, np.linalg.norm(position - (p0 + t[:, None] * seg), axis=1))
+        return out
+
     def mirror_particles(self, position: np.ndarray, velocity: np.ndarray, radius: float):
         """Ghost particles mirroring the fluid across every wall within `radius` (slip walls, SPEC §2).
 
@@ -253,33 +276,49 @@ class Domain:
         """Put particles that crossed a wall back by reflection (normal velocity reversed), in place.
 
         A safety net behind the ghost-particle walls; returns how many were reflected.
+        The normal velocity is reversed only where it points out of the domain, so a
+        particle already moving back in is not sent out again. A particle beyond a
+        corner is reflected across each wall it crossed; if that still does not bring
+        it inside (a re-entrant corner), it is put on the nearest boundary point.
         """
         if self.dim == 1:
             a, b = self.vertices[0, 0], self.vertices[1, 0]
             lo, hi = position[:, 0] < a, position[:, 0] > b
             position[lo, 0] = 2 * a - position[lo, 0]
             position[hi, 0] = 2 * b - position[hi, 0]
-            velocity[lo | hi, 0] *= -1.0
+            velocity[lo, 0] = np.abs(velocity[lo, 0])
+            velocity[hi, 0] = -np.abs(velocity[hi, 0])
             return int(lo.sum() + hi.sum())
         outside = np.nonzero(~self.contains(position))[0]
         if len(outside) == 0:
             return 0
         edges = self.edges()
         for i in outside:
-            p = position[i]
-            best, best_d = 0, np.inf
-            for k, (p0, p1, n) in enumerate(edges):
-                d = _point_segment_distance(p, p0, p1)
-                if d < best_d:
-                    best, best_d = k, d
-            p0, _, n = edges[best]
-            dist = (p - p0) @ n
-            position[i] = p - 2.0 * dist * n
-            vn = velocity[i] @ n
-            if vn < 0:
-                velocity[i] -= 2.0 * vn * n
-            if not self.contains(position[i:i + 1])[0]:  # beyond a corner: project onto the edge
-                position[i] = p - dist * n
+            p = position[i].copy()
+            v = velocity[i].copy()
+            for _ in range(len(edges)):
+                if self.contains(p[None, :])[0]:
+                    break
+                d = [_point_segment_distance(p, p0, p1) for p0, p1, _ in edges]
+                crossed = [k for k in np.argsort(d) if (p - edges[k][0]) @ edges[k][2] < 0]
+                if not crossed:
+                    break
+                p0, _, n = edges[crossed[0]]
+                dist = (p - p0) @ n
+                p = p - 2.0 * dist * n
+                vn = v @ n
+                if vn < 0:
+                    v = v - 2.0 * vn * n
+            if not self.contains(p[None, :])[0]:  # still out: onto the nearest boundary point
+                d = [_point_segment_distance(p, p0, p1) for p0, p1, _ in edges]
+                p0, p1, n = edges[int(np.argmin(d))]
+                ab = p1 - p0
+                p = p0 + np.clip(np.dot(p - p0, ab) / np.dot(ab, ab), 0.0, 1.0) * ab
+                vn = v @ n
+                if vn < 0:
+                    v = v - vn * n
+            position[i] = p
+            velocity[i] = v
         return len(outside)
 
 
@@ -339,7 +378,43 @@ def seed_particles(domain: Domain, spacing: float, layout: str = "square",
         cells, nominal = _lattice_cells(domain, spacing, layout, count if domain.is_rectangle else None)
     positions, areas = _clip_cells(domain, cells)
     positions, areas = _merge_slivers(positions, areas, nominal / 3.0)
+    positions = _pull_inside(domain, positions, 0.01 * spacing)
     return Seeding(positions, areas, spacing)
+
+
+def _pull_inside(domain: Domain, positions: np.ndarray, margin: float) -> np.ndarray:
+    """Move centroids that fell outside the domain just inside it.
+
+    The centroid of a cell clipped at a re-entrant corner (or of a merged sliver) can lie
+    outside a non-convex domain; such a particle goes to the nearest boundary point,
+    `margin` inside along the inward normal (the bisector at a corner). Areas are unchanged.
+    """
+    outside = np.nonzero(~domain.contains(positions))[0]
+    if len(outside) == 0:
+        return positions
+    positions = positions.copy()
+    edges = domain.edges()
+    for i in outside:
+        p = positions[i]
+        dist = [_point_segment_distance(p, p0, p1) for p0, p1, _ in edges]
+        order = np.argsort(dist)
+        k = int(order[0])
+        p0, p1, n = edges[k]
+        ab = p1 - p0
+        t = np.clip(np.dot(p - p0, ab) / np.dot(ab, ab), 0.0, 1.0)
+        foot = p0 + t * ab
+        candidates = [foot + margin * n]
+        k2 = int(order[1])
+        if abs(dist[k2] - dist[k]) <= 1e-12 * max(1.0, dist[k]):  # nearest point is a shared vertex
+            bis = n + edges[k2][2]
+            if np.linalg.norm(bis) > 1e-12:
+                candidates.append(foot + margin * bis / np.linalg.norm(bis))
+        candidates.append(foot)
+        for c in candidates:
+            if domain.contains(c[None, :])[0]:
+                positions[i] = c
+                break
+    return positions
 
 
 def _lattice_cells(domain: Domain, spacing: float, layout: str, count: int | None = None):
@@ -396,7 +471,8 @@ def _polar_cells(domain: Domain, spacing: float, center):
                              for k in range(1, nrings + 1)]
 
     def arc(radius, theta_a, theta_b, extra):
-        inner = [t for t in np.sort(np.mod(extra - theta_a, 2 * math.pi)) if 1e-12 < t < theta_b - theta_a - 1e-12]
+        t = np.sort(np.mod(extra - theta_a, 2 * math.pi))
+        inner = t[(t > 1e-12) & (t < theta_b - theta_a - 1e-12)]
         thetas = np.concatenate([[0.0], inner, [theta_b - theta_a]]) + theta_a
         return c + radius * np.column_stack([np.cos(thetas), np.sin(thetas)])
 
@@ -405,17 +481,28 @@ def _polar_cells(domain: Domain, spacing: float, center):
     # centre disc, polygonised on the inner arc vertices of ring 1
     t1 = np.sort(np.mod(edges[1], full))
     cells.append(c + 0.5 * spacing * np.column_stack([np.cos(t1), np.sin(t1)]))
+    d_near = float(np.linalg.norm(c - np.clip(c, lo, hi)))   # distance from the centre to the bounding box
     for k in range(1, nrings):
         r_in, r_out = (k - 0.5) * spacing, (k + 0.5) * spacing
-        inner_extra = edges[k - 1] if k > 1 else t1
-        outer_extra = edges[k + 1]
+        if r_out < d_near:   # the whole ring misses the bounding box
+            continue
+        inner_extra = np.concatenate([edges[k - 1] if k > 1 else t1, edges[k]])
+        outer_extra = np.concatenate([edges[k + 1], edges[k]])
         width = full / counts[k]
         for s in range(counts[k]):
             ta = edges[k][s]
             tb = ta + width
-            inner = arc(r_in, ta, tb, np.concatenate([inner_extra, edges[k]]))
-            outer = arc(r_out, ta, tb, np.concatenate([outer_extra, edges[k]]))
-            cells.append(np.concatenate([inner, outer[::-1]]))
+            # skip sectors clear of the bounding box (corners and outer mid-arc, padded by the arc's bulge)
+            xs = [c[0] + r * math.cos(t) for r, t in ((r_in, ta), (r_in, tb), (r_out, ta), (r_out, tb),
+                                                       (r_out, 0.5 * (ta + tb)))]
+            ys = [c[1] + r * math.sin(t) for r, t in ((r_in, ta), (r_in, tb), (r_out, ta), (r_out, tb),
+                                                       (r_out, 0.5 * (ta + tb)))]
+            pad = spacing
+            if min(xs) - pad > hi[0] or max(xs) + pad < lo[0] or min(ys) - pad > hi[1] or max(ys) + pad < lo[1]:
+                continue
+            inner = arc(r_in, ta, tb, inner_extra)
+            outer = arc(r_out, ta, tb, outer_extra)
+            cells.append(np.concatenate([outer, inner[::-1]]))  # counter-clockwise, like every cell
     return cells
 
 
@@ -429,6 +516,7 @@ def _clip_cells(domain: Domain, cells):
     corner_inside = np.logical_and.reduceat(inside, starts)
     positions, areas = [], []
     lo_d, hi_d = domain.bounds
+    tiny = 1e-14 * max(domain.area, 1.0)
     for cell, all_in in zip(cells, corner_inside):
         if all_in and not _has_vertex_inside(verts, cell):
             a, ctr = polygon_centroid(cell)
@@ -437,7 +525,7 @@ def _clip_cells(domain: Domain, cells):
             if np.any(chi < lo_d) or np.any(clo > hi_d):
                 continue
             a, ctr = _clipped_area(verts, cell)
-        if a > 1e-14 * max(domain.area, 1.0):
+        if a > tiny:
             positions.append(ctr)
             areas.append(a)
     return np.array(positions), np.array(areas)
@@ -453,6 +541,8 @@ def _has_vertex_inside(polygon_vertices, cell):
 
 def _clipped_area(domain_vertices, cell):
     """Area and centroid of cell ∩ domain: fan-triangulate the (star-shaped) cell, clip the domain to each triangle."""
+    if signed_area(cell) < 0:  # the fan below keeps the positive (CCW) triangles only
+        cell = cell[::-1]
     _, ctr = polygon_centroid(cell)
     total, moment = 0.0, np.zeros(2)
     m = len(cell)

@@ -22,10 +22,14 @@ class Newmark:
     """Explicit Newmark predictor–corrector (SPEC §4, (5.41)/(5.42)).
 
     Predictor x~ = x + dt u + dt^2 (1/2 - beta) a, u~ = u + dt (1 - gamma) a; the
-    acceleration a+ is evaluated at (x~, u~); corrector x+ = x~ + beta dt^2 a+,
+    acceleration a+ is evaluated at x~ and at the velocity predicted with a+ ~ a,
+    u* = u~ + gamma dt a = u + dt a; corrector x+ = x~ + beta dt^2 a+,
     u+ = u~ + gamma dt a+. beta = 0, gamma = 1/2 (the default) is velocity Verlet:
     second order, one evaluation per step, and a+ belongs to the final positions.
     beta = 1/4 is the source's trapezoidal choice made explicit (a+ at the predictor).
+    Evaluating a+ at u* (not at the half-step u~) keeps second order when the
+    acceleration depends on the velocity (viscosity, damping): u* - u+ = O(dt^2),
+    whereas u~ - u+ = O(dt) made such problems first order.
     """
     beta: float = 0.0
     gamma: float = 0.5
@@ -34,7 +38,7 @@ class Newmark:
         state.position += dt * state.velocity + (0.5 - self.beta) * dt * dt * acc
         u_pred = state.velocity + (1.0 - self.gamma) * dt * acc
         method.constrain(state, u_pred)
-        acc_new = method.accelerations(state, u_pred)
+        acc_new = method.accelerations(state, u_pred + self.gamma * dt * acc)
         if self.beta != 0.0:
             state.position += self.beta * dt * dt * acc_new
         state.velocity[:] = u_pred + self.gamma * dt * acc_new

@@ -11,12 +11,38 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import threading
+from contextlib import contextmanager
+import re
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
+from xml.sax.saxutils import escape, quoteattr
 
 import h5py
 import meshio
 import numpy as np
+
+
+def _fsync(path: Path) -> None:
+    """Flush a finished temporary file to disk before it is renamed into place."""
+    with open(path, "rb+") as fh:
+        os.fsync(fh.fileno())
+
+
+@contextmanager
+def deferred_interrupt():
+    """Hold SIGINT until the block ends, then raise KeyboardInterrupt: files and indexes stay in step."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received:
+        raise KeyboardInterrupt
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -61,11 +87,22 @@ class SeriesWriter:
         self._remove_stale()
 
     def _remove_stale(self) -> None:
-        """Delete files of an earlier run of the same series so no index points at old data."""
-        for pattern in (f"{self.name}_[0-9]*.vtu", f"{self.name}_[0-9]*.h5", f"{self.name}.pvd",
-                        f"{self.name}.xdmf", "*.tmp"):
-            for path in self.directory.glob(pattern):
+        """Delete files of an earlier run of the same series so no index points at old data.
+
+        Only this series' own names match (`<name>_NNNNN.vtu/.h5`, the two indexes, their
+        `.tmp` leftovers and summary.json.tmp): another series in the same folder whose
+        name starts with `<name>_` followed by a digit (e.g. `case` and `case_2d`) is left alone.
+        """
+        name = re.escape(self.name)
+        own = re.compile(rf"(?:{name}_\d{{5,}}\.(?:vtu|h5)|{name}\.(?:pvd|xdmf))(?:\.tmp)?|summary\.json\.tmp")
+        for path in self.directory.iterdir():
+            if own.fullmatch(path.name) and path.is_file():
                 path.unlink()
+
+    @property
+    def times(self) -> list[float]:
+        """Output times written and indexed so far."""
+        return [t for t, _, _ in self.steps]
 
     @property
     def pvd_path(self) -> Path:
@@ -79,6 +116,7 @@ class SeriesWriter:
               cell_data: dict | None = None):
         index = len(self.steps)
         stem = f"{self.name}_{index:05d}"
+        time = float(time)   # a numpy scalar's repr ("np.float64(1.0)") is no XDMF time value
         points = np.asarray(points, dtype=float)
         if points.shape[1] == 2:
             points = np.column_stack([points, np.zeros(len(points))])
@@ -90,6 +128,7 @@ class SeriesWriter:
                                cell_data={k: [np.asarray(v)] for k, v in cell_data.items()})
             tmp = self.directory / f"{vtu_name}.tmp"
             meshio.write(tmp, mesh, file_format="vtu")
+            _fsync(tmp)
             os.replace(tmp, self.directory / vtu_name)
         grid_xml = ""
         if "xdmf" in self.formats:
@@ -110,12 +149,13 @@ class SeriesWriter:
                 f.create_dataset(f"point/{key}", data=_h5_array(val))
             for key, val in cell_data.items():
                 f.create_dataset(f"cell/{key}", data=_h5_array(val))
+        _fsync(tmp)
         os.replace(tmp, self.directory / h5_name)
         ncell = len(conn)
         xdmf_type, per = _XDMF_TOPOLOGY[cell_type]
         topo = (f'<Topology TopologyType="{xdmf_type}" NumberOfElements="{ncell}" NodesPerElement="{per}">'
                 f'{_item(h5_name, "topology", (ncell, per), np.int64)}</Topology>')
-        parts = [f'<Grid Name="{stem}" GridType="Uniform">', f'<Time Value="{time!r}"/>', topo,
+        parts = [f'<Grid Name={quoteattr(stem)} GridType="Uniform">', f'<Time Value="{time!r}"/>', topo,
                  f'<Geometry GeometryType="XYZ">{_item(h5_name, "geometry", (n, 3), np.float64)}</Geometry>']
         for center, data, group in (("Node", point_data, "point"), ("Cell", cell_data, "cell")):
             for key, val in data.items():
@@ -153,4 +193,4 @@ def _item(h5_name: str, dataset: str, shape, dtype) -> str:
     number = "Float" if dtype.kind == "f" else "Int"
     dims = " ".join(str(s) for s in shape)
     return (f'<DataItem Dimensions="{dims}" NumberType="{number}" Precision="{dtype.itemsize}" '
-            f'Format="HDF">{h5_name}:/{dataset}</DataItem>')
+            f'Format="HDF">{escape(h5_name)}:/{escape(dataset)}</DataItem>')

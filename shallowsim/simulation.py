@@ -14,7 +14,7 @@ from .analysis import reference_errors
 from .case import Case, CaseError
 from .geometry import seed_particles
 from .integrate import LoopResult, run_loop
-from .output import SeriesWriter, write_json
+from .output import SeriesWriter, deferred_interrupt, write_json
 from .state import ParticleState
 
 
@@ -108,10 +108,16 @@ def run(prepared: Prepared, out_dir: Path, on_progress=None) -> dict:
     write_json(summary_path, summary(None, "running"))
 
     def on_output(s):
-        writer.write(s.time, s.position, cells, s.point_fields())
+        with deferred_interrupt():  # Ctrl-C during a write takes effect once the step is complete
+            writer.write(s.time, s.position, cells, s.point_fields())
 
-    result = run_loop(state, method, case.time, g=case.g, manning=case.manning,
-                      on_output=on_output, on_progress=on_progress)
+    try:
+        result = run_loop(state, method, case.time, g=case.g, manning=case.manning,
+                          on_output=on_output, on_progress=on_progress)
+    except OSError as err:  # disk full, folder removed...: keep what was written and say why
+        result = LoopResult("failed", f"cannot write outputs in {out_dir}: {err.strerror or err}",
+                            state.step, 0.0)
+    result.output_times = writer.times   # what is on disk and indexed
     data = summary(result, result.status if result.status != "failed" else f"failed: {result.message}")
     if result.status == "completed":
         data["errors"] = reference_errors(case, method, state)

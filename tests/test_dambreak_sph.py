@@ -47,3 +47,19 @@ def test_2d_channel_axis_error_and_symmetry():
     # closed domain: the water volume is the sum of fixed particle volumes
     lo, hi = case.domain.bounds
     assert np.all(prep.state.position >= lo - 1e-9) and np.all(prep.state.position <= hi + 1e-9)
+
+
+def test_cylindrical_axisymmetry_polar_beats_square():
+    """Depth along the 0 and 45 degree rays at t = 1.5 s: the polar layout keeps the symmetry best."""
+    spread = {}
+    for layout in ("square", "polar"):
+        case, prep, result = run_in_memory("cylindrical_sph", ["particles.count=10000", f"particles.layout={layout}",
+                                                               "time.end=1.5", "time.output_interval=1.5"])
+        assert result.status == "completed"
+        r = np.linspace(0.0, 15.0, 600)
+        ray0 = prep.method.sample_depth(prep.state, np.column_stack([r, 0 * r]))
+        ray45 = prep.method.sample_depth(prep.state, np.column_stack([r, r]) / np.sqrt(2))
+        spread[layout] = np.trapezoid(np.abs(ray0 - ray45), r) / np.trapezoid(np.abs(ray0 - 0.5), r)
+    assert spread["polar"] < 0.03          # measured 0.011
+    assert spread["square"] < 0.08         # measured 0.053
+    assert spread["polar"] < spread["square"]

@@ -62,7 +62,7 @@ def exp_neg(s):
 
 def shift(kind: int, kappa: float) -> float:
     """Constant subtracted from the Gaussian so that it vanishes at its cut-off."""
-    return math.exp(-kappa * kappa) if kind == GAUSSIAN else 0.0
+    return float(exp_neg(kappa * kappa)) if kind == GAUSSIAN else 0.0  # same exp as W: exactly 0 at the cut
 
 
 @njit(cache=True, inline="always")

@@ -126,10 +126,22 @@ class SPHSolver:
             return state.position, velocity, source
         return np.concatenate([state.position, gpos]), np.concatenate([velocity, gvel]), source
 
+    def _ghost_reach(self, state, l_search) -> float:
+        """Distance from the walls within which particles need mirrors.
+
+        A ghost is needed when it lies within the support of a real particle or has one
+        within its own, so the largest support among particles near the walls is enough
+        (not the largest anywhere, which may sit far from every wall).
+        """
+        reach = self.support * float(np.max(l_search))
+        near = self.domain.wall_distance(state.position) < reach
+        return self.support * float(np.max(l_search[near])) if np.any(near) else 0.0
+
     def _neighbourhood(self, state, velocity) -> _Work:
         margin = _GROWTH if self.variable else 1.0
         l_search = margin * self.smoothing_length
-        reach = self.support * float(np.max(l_search))
+        reach = self._ghost_reach(state, l_search)
+        self._reach = reach
         pos, vel, source = self._with_ghosts(state, velocity, reach)
         typical = float(np.median(l_search)) if self.variable else float(l_search[0])
         grid = build_grid(pos, self.support * typical, self.dim)
@@ -210,10 +222,8 @@ class SPHSolver:
         gc_real = np.empty((state.n, 2))
         c_real[owner] = corr[work.is_real]
         gc_real[owner] = grad_corr[work.is_real]
-        # mirror grad C like a velocity: the ghosts come out in the same order as in _neighbourhood
-        margin = _GROWTH if self.variable else 1.0
-        reach = self.support * margin * float(np.max(self.smoothing_length))
-        _, gc_all, _ = self._with_ghosts(state, gc_real, reach)
+        # mirror grad C like a velocity: the same reach gives the ghosts in the same order
+        _, gc_all, _ = self._with_ghosts(state, gc_real, self._reach)
         return c_real[work.source], np.ascontiguousarray(gc_all[work.order])
 
     def stable_dt(self, state, cfl: float) -> float:
