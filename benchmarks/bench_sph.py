@@ -7,7 +7,7 @@ particles sit on a square lattice of a 2D dam break (10 m / 1 m, walls all round
 with the source's parameters: Gaussian kernel, kappa = 2, fixed l = 2 dx. One
 "SPH step" is one evaluation of the accelerations, i.e. ghosts + neighbour grid +
 depth summation + momentum, which is what a velocity-Verlet step costs. The form is
-the default (conservative, Riemann viscosity, no correction) unless --form says otherwise.
+the default (conservative, Monaghan viscosity, no correction) unless the options say otherwise.
 """
 from __future__ import annotations
 
@@ -21,7 +21,21 @@ import sys
 import time
 
 
-def _one(n: int, threads: int, steps: int, form: str, correction: str) -> dict:
+def _warm_up() -> None:
+    import numpy as np
+    from shallowsim import fields
+    from shallowsim.geometry import Domain
+    from shallowsim.sph.solver import SPHParameters, SPHSolver
+    from shallowsim.state import ParticleState
+    pos = np.column_stack([np.arange(16.0) % 4 + 0.5, np.arange(16.0) // 4 + 0.5])
+    st = ParticleState(2, pos, np.zeros((16, 2)), np.ones(16), np.ones(16), np.zeros(16), np.arange(16))
+    dom = Domain(2, np.array([[0, 0], [4, 0], [4, 4], [0, 4]], dtype=float))
+    s = SPHSolver(SPHParameters(kernel="gaussian", smoothing_length="fixed"), dom, fields.Constant(0.0), 9.81, 1.0)
+    s.initialise(st)
+    s.accelerations(st)
+
+
+def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity: str) -> dict:
     import numba
     import numpy as np
     from scipy.spatial import cKDTree
@@ -32,6 +46,7 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str) -> dict:
     from shallowsim import fields
 
     numba.set_num_threads(threads)
+    _warm_up()  # load the compiled code before measuring memory
     side = int(round(n ** 0.5))
     dx = 1.0
     length = side * dx
@@ -45,7 +60,7 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str) -> dict:
                           np.arange(n), g=9.81)
     domain = Domain(2, np.array([[0, 0], [length, 0], [length, length], [0, length]], dtype=float))
     params = SPHParameters(kernel="gaussian", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
-                           correction=correction, momentum=form)
+                           correction=correction, momentum=form, viscosity=viscosity)
     solver = SPHSolver(params, domain, fields.Constant(0.0), 9.81, dx)
     solver.initialise(state)
     solver.accelerations(state)          # compile / warm up
@@ -55,12 +70,12 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str) -> dict:
         solver.accelerations(state)
         times.append(time.perf_counter() - t0)
     step = float(np.median(times))
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss   # before the k-d tree's own memory
     radius = solver.support * 2.0 * dx
     t0 = time.perf_counter()
     tree = cKDTree(pos)
     pairs = tree.query_pairs(radius, output_type="ndarray")
     kdtree = time.perf_counter() - t0
-    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"N": n, "threads": threads, "step_seconds": step,
             "particle_steps_per_second": n / step, "kdtree_query_pairs_seconds": kdtree,
             "step_over_query_pairs": step / kdtree, "pairs_per_particle": 2 * len(pairs) / n,
@@ -74,15 +89,18 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--form", default="conservative", choices=["conservative", "balanced", "source"])
     ap.add_argument("--correction", default="none", choices=["none", "partial", "full"])
+    ap.add_argument("--viscosity", default="monaghan", choices=["monaghan", "riemann"])
     ap.add_argument("--one", nargs=2, type=int, help=argparse.SUPPRESS)
     ap.add_argument("--json", help="also write the rows to this file")
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(_one(args.one[0], args.one[1], args.steps, args.form, args.correction)))
+        print(json.dumps(_one(args.one[0], args.one[1], args.steps, args.form, args.correction,
+                              args.viscosity)))
         return
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
-    print(f"# form={args.form} correction={args.correction}, gaussian kappa=2, fixed l = 2 dx")
+    print(f"# form={args.form} viscosity={args.viscosity} correction={args.correction}, "
+          "gaussian kappa=2, fixed l = 2 dx")
     header = f"{'N':>9} {'thr':>3} {'step ms':>9} {'particle-steps/s':>17} {'step/query_pairs':>16} " \
              f"{'pairs/part':>10} {'peak MB':>8} {'B/particle':>10}"
     print(header)
@@ -91,7 +109,7 @@ def main() -> None:
         for threads in sorted(set(args.threads)):
             out = subprocess.run([sys.executable, __file__, "--one", str(int(size)), str(threads),
                                   "--steps", str(args.steps), "--form", args.form,
-                                  "--correction", args.correction],
+                                  "--correction", args.correction, "--viscosity", args.viscosity],
                                  capture_output=True, text=True, check=True)
             row = json.loads(out.stdout.strip().splitlines()[-1])
             rows.append(row)

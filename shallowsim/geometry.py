@@ -100,6 +100,25 @@ def points_in_polygon(points, vertices):
     return inside
 
 
+@njit(cache=True)
+def _segment_distance(points, vertices, use_edge):
+    """Distance from each point to the nearest of the polygon edges flagged in use_edge."""
+    n, m = points.shape[0], vertices.shape[0]
+    out = np.full(n, np.inf)
+    for k in range(m):
+        if not use_edge[k]:
+            continue
+        ax, ay = vertices[k, 0], vertices[k, 1]
+        ex, ey = vertices[(k + 1) % m, 0] - ax, vertices[(k + 1) % m, 1] - ay
+        inv = 1.0 / (ex * ex + ey * ey)
+        for i in range(n):
+            t = min(max(((points[i, 0] - ax) * ex + (points[i, 1] - ay) * ey) * inv, 0.0), 1.0)
+            dx = points[i, 0] - ax - t * ex
+            dy = points[i, 1] - ay - t * ey
+            out[i] = min(out[i], math.sqrt(dx * dx + dy * dy))
+    return out
+
+
 def clip_to_convex(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
     """Sutherland–Hodgman: the part of polygon `subject` (any shape) inside convex CCW polygon `clip`.
 
@@ -191,21 +210,16 @@ class Domain:
     # ------------------------------------------------------------------ walls
     def wall_distance(self, position: np.ndarray) -> np.ndarray:
         """Distance of each point to the nearest wall edge (inf when the domain has no walls)."""
-        out = np.full(len(position), np.inf)
         if self.dim == 1:
+            out = np.full(len(position), np.inf)
             a, b = self.vertices[0, 0], self.vertices[1, 0]
             if self.edge_kinds[0] == "wall":
                 out = np.minimum(out, np.abs(position[:, 0] - a))
             if self.edge_kinds[1] == "wall":
                 out = np.minimum(out, np.abs(position[:, 0] - b))
             return out
-        for k, (p0, p1, _) in enumerate(self.edges()):
-            if self.edge_kinds[k] != "wall":
-                continue
-            seg = p1 - p0
-            t = np.clip((position - p0) @ seg / (seg @ seg), 0.0, 1.0)
-            out = np.minimum(out, np.linalg.norm(position - (p0 + t[:, None] * seg), axis=1))
-        return out
+        walls = np.array([kind == "wall" for kind in self.edge_kinds])
+        return _segment_distance(np.ascontiguousarray(position), self.vertices, walls)
 
     def mirror_particles(self, position: np.ndarray, velocity: np.ndarray, radius: float):
         """Ghost particles mirroring the fluid across every wall within `radius` (slip walls, SPEC §2).
