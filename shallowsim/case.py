@@ -18,6 +18,8 @@ import yaml
 
 from . import fields
 from .geometry import Domain, self_intersection, signed_area
+from .nvm.parameters import SOURCE_PRESET as NVM_SOURCE_PRESET
+from .nvm.parameters import NVMParameters
 from .sph.parameters import SOURCE_PRESET, SPHParameters
 
 
@@ -94,6 +96,8 @@ class Case:
     reference: ReferenceSpec | None
     source_path: Path | None = None
     raw: dict = field(default_factory=dict)
+    nvm: NVMParameters = field(default_factory=NVMParameters)
+    warnings: list = field(default_factory=list)   # accepted but worth saying (printed by the CLI)
 
     @property
     def dim(self) -> int:
@@ -321,13 +325,15 @@ def _parse_boundaries(value, nedges: int, domain: Domain, kind: str):
     return kinds
 
 
-def _parse_particles(d: dict, domain: Domain) -> ParticleSpec:
+def _parse_particles(d: dict, domain: Domain, method: str) -> ParticleSpec:
     p = _mapping(d.get("particles"), "particles") if "particles" in d else _fail("particles", "is required")
     _check_keys(p, "particles", ("spacing", "count", "layout", "center"))
     has_spacing, has_count = "spacing" in p, "count" in p
     if has_spacing == has_count:
         _fail("particles", "give exactly one of spacing or count")
-    layout = _choice(p, "layout", "particles", ("square", "hex", "polar"), "square")
+    # NVM's default is hex: a square lattice is degenerate for Voronoi (four cocircular nodes a vertex)
+    default_layout = "hex" if method == "nvm" and domain.dim == 2 else "square"
+    layout = _choice(p, "layout", "particles", ("square", "hex", "polar"), default_layout)
     count = None
     if has_spacing:
         spacing = _number(p, "spacing", "particles", required=True, exclusive_minimum=0)
@@ -503,6 +509,34 @@ def _parse_sph(d: dict) -> SPHParameters:
     return spec
 
 
+def _parse_nvm(d: dict) -> NVMParameters:
+    s = _mapping(d.get("nvm", {}) or {}, "nvm")
+    _check_keys(s, "nvm", list(NVMParameters.__dataclass_fields__) + ["preset"])
+    spec = NVMParameters()
+    if "preset" in s and _choice(s, "preset", "nvm", ("default", "source")) == "source":
+        spec = NVMParameters(**NVM_SOURCE_PRESET)
+    spec.momentum = _choice(s, "momentum", "nvm", ("compatible", "conservative", "source"), spec.momentum)
+    spec.alpha_expansion = _number(s, "alpha_expansion", "nvm", spec.alpha_expansion, minimum=0)
+    spec.alpha = _number(s, "alpha", "nvm", spec.alpha, minimum=0)
+    spec.eps = _number(s, "eps", "nvm", spec.eps, exclusive_minimum=0, maximum=1.0)
+    spec.interpolation = _choice(s, "interpolation", "nvm", ("laplace", "sibson"), spec.interpolation)
+    spec.flux = _choice(s, "flux", "nvm", ("laplace", "mean"), spec.flux)
+    spec.boundary = _choice(s, "boundary", "nvm", ("slide",), spec.boundary)
+    spec.adapt = _boolean(s, "adapt", "nvm", spec.adapt)
+    spec.remap = _boolean(s, "remap", "nvm", spec.remap)
+    spec.cfl_limit = _number(s, "cfl_limit", "nvm", spec.cfl_limit, exclusive_minimum=0, maximum=2.0)
+    spec.jitter = _number(s, "jitter", "nvm", spec.jitter, minimum=0, maximum=0.3)
+    return spec
+
+
+def _boolean(d: dict, key: str, path: str, default: bool) -> bool:
+    if key not in d or d[key] is None:
+        return default
+    if not isinstance(d[key], bool):
+        _fail(f"{path}.{key}", f"must be true or false, got {_kind(d[key])}")
+    return d[key]
+
+
 def _parse_reference(d: dict, initial: fields.InitialState, dim: int) -> ReferenceSpec | None:
     if "reference" not in d or d["reference"] is None:
         return None
@@ -627,7 +661,7 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     base_dir = source_path.parent if source_path is not None else None
     time = _parse_time(data)
     domain = _parse_domain(data)
-    particles = _parse_particles(data, domain)
+    particles = _parse_particles(data, domain, method)
     bed = _parse_field(data.get("bed", 0.0), "bed", base_dir, allow_raster=True) if data.get("bed") is not None \
         else fields.Constant(0.0)
     initial = _parse_initial(data, domain.dim, base_dir)
@@ -636,13 +670,12 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     g = _number(phys, "g", "physics", 9.81, exclusive_minimum=0)
     manning = _number(phys, "manning", "physics", 0.0, minimum=0, maximum=1.0)
     sph = _parse_sph(data)
-    if data.get("nvm") is not None:
-        _mapping(data["nvm"], "nvm")
+    nvm = _parse_nvm(data)
     if "output" in data and data["output"] is not None:
         _check_keys(_mapping(data["output"], "output"), "output", ())
     reference = _parse_reference(data, initial, domain.dim)
     case = Case(name, description, method, time, domain, particles, bed, initial, g, manning, sph,
-                reference, source_path, data)
+                reference, source_path, data, nvm=nvm)
     _check_consistency(case)
     return case
 
@@ -661,6 +694,16 @@ def _check_consistency(case: Case) -> None:
         _fail("particles.layout", "polar needs a 2D domain")
     if case.dim == 1 and isinstance(case.initial.depth or case.initial.free_surface, (fields.Column, fields.Regions)):
         _fail(key, "column and regions need a 2D domain")
+    if case.method == "nvm":
+        if case.dim != 2:
+            _fail("method", "nvm needs a 2D domain (rectangle or polygon); use sph for a 1D interval")
+        limit = case.nvm.cfl_limit
+        if case.time.cfl is not None and case.time.cfl > limit:
+            _fail("time.cfl", f"NVM is stable for CFL <= {limit:g} (SPEC §4), got {case.time.cfl:g}; "
+                  "raise nvm.cfl_limit to accept more")
+        if limit > 0.5:
+            case.warnings.append(f"nvm.cfl_limit = {limit:g} allows CFL above 0.5, beyond what the "
+                                 "Lagrangian scheme is known to tolerate")
     if case.time.dt is not None and case.time.end / case.time.dt > case.time.max_steps:
         _fail("time.dt", f"needs {case.time.end / case.time.dt:.3g} steps, more than time.max_steps "
               f"({case.time.max_steps})")

@@ -42,7 +42,10 @@ def _interrupted(where: str):
 
 def _load(case_arg: str, overrides, method):
     from .case import load_case
-    return load_case(resolve_case(case_arg), list(overrides), method)
+    case = load_case(resolve_case(case_arg), list(overrides), method)
+    for warning in case.warnings:
+        click.echo(f"warning: {warning}", err=True)
+    return case
 
 
 class Progress:

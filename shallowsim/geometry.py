@@ -208,6 +208,11 @@ class Domain:
         return points_in_polygon(points, self.vertices)
 
     # ------------------------------------------------------------------ walls
+    def edge_distance(self, position: np.ndarray) -> np.ndarray:
+        """Distance of each 2D point to the nearest domain edge, whatever its kind."""
+        return _segment_distance(np.ascontiguousarray(position), self.vertices,
+                                 np.ones(len(self.vertices), dtype=np.bool_))
+
     def wall_distance(self, position: np.ndarray) -> np.ndarray:
         """Distance of each point to the nearest wall edge (inf when the domain has no walls)."""
         if self.dim == 1:

@@ -112,6 +112,7 @@ def run_loop(state, method, time_spec, *, g: float, manning: float,
              on_progress: Callable[[float, float, int, float], None] | None = None) -> LoopResult:
     """Advance `state` to time_spec.end, calling `on_output(state)` at every output time."""
     integrator = make_integrator(time_spec)
+    adapt = getattr(method, "adapt", None)   # a method may change its particles between steps
     times = time_spec.output_times()
     written = []
     start = _time.perf_counter()
@@ -149,6 +150,8 @@ def run_loop(state, method, time_spec, *, g: float, manning: float,
             state.step += 1
             state.time = float(target) if hit else state.time + dt
             particle_steps += state.n
+            if adapt is not None and adapt(state):
+                acc = method.accelerations(state, state.velocity)
             problem = check_state(state, method)
             if problem:
                 return result("failed", problem)

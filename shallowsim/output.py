@@ -136,6 +136,37 @@ class SeriesWriter:
         self.steps.append((float(time), vtu_name, grid_xml))
         self._write_indexes()
 
+    def write_polygons(self, time: float, points: np.ndarray, sizes: np.ndarray, cell_data: dict) -> None:
+        """One VTU of polygons (VTU series only): consecutive runs of `sizes[k]` points form polygon k.
+
+        meshio keeps polygons of one vertex count per cell block, so the cells are grouped
+        by size and the cell data follows the same grouping.
+        """
+        if "xdmf" in self.formats:
+            raise ValueError("polygon series are written as VTU only")
+        index = len(self.steps)
+        vtu_name = f"{self.name}_{index:05d}.vtu"
+        points = np.asarray(points, dtype=float)
+        if points.shape[1] == 2:
+            points = np.column_stack([points, np.zeros(len(points))])
+        sizes = np.asarray(sizes)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        blocks, data = [], {k: [] for k in cell_data}
+        for size in np.unique(sizes):
+            sel = np.nonzero(sizes == size)[0]
+            conn = starts[sel, None] + np.arange(size)[None, :]
+            blocks.append(meshio.CellBlock("polygon" if size > 4 else ("triangle" if size == 3 else "quad"),
+                                           conn))
+            for k, v in cell_data.items():
+                data[k].append(np.asarray(v)[sel])
+        mesh = meshio.Mesh(points, blocks, cell_data=data)
+        tmp = self.directory / f"{vtu_name}.tmp"
+        meshio.write(tmp, mesh, file_format="vtu")
+        _fsync(tmp)
+        os.replace(tmp, self.directory / vtu_name)
+        self.steps.append((float(time), vtu_name, ""))
+        self._write_indexes()
+
     def _write_h5(self, stem, index, time, points, cells, point_data, cell_data) -> str:
         h5_name = f"{stem}.h5"
         tmp = self.directory / f"{h5_name}.tmp"

@@ -23,7 +23,7 @@ def seed_state(case: Case) -> ParticleState:
 
     Cells that would be dry (depth 0) get no particle.
     """
-    seeding = seed_particles(case.domain, case.particles.spacing, case.particles.layout,
+    seeding = seed_particles(case.domain, case.particles.spacing, case.particles.layout or "square",
                              case.particles.center, case.particles.count_requested)
     pos = seeding.position
     depth = case.initial.depth_at(pos, case.bed)
@@ -41,7 +41,8 @@ def make_method(case: Case, spacing: float):
     if case.method == "sph":
         from .sph.solver import SPHSolver
         return SPHSolver(case.sph, case.domain, case.bed, case.g, spacing)
-    raise CaseError("method: 'nvm' is not available yet in this version; use method: sph")
+    from .nvm.solver import NVMSolver
+    return NVMSolver(case.nvm, case.domain, case.bed, case.g, spacing)
 
 
 @dataclass
@@ -53,8 +54,8 @@ class Prepared:
 
 def prepare(case: Case) -> Prepared:
     """Seed the particles and initialise the method (depth by summation etc.) without running."""
-    state = seed_state(case)
     method = make_method(case, case.particles.spacing)
+    state = method.seed(case) if hasattr(method, "seed") else seed_state(case)
     method.initialise(state)
     return Prepared(case, state, method)
 
@@ -69,7 +70,6 @@ def run(prepared: Prepared, out_dir: Path, on_progress=None) -> dict:
     case, state, method = prepared.case, prepared.state, prepared.method
     out_dir = Path(out_dir)
     writer = SeriesWriter(out_dir, case.name)
-    cells = ("vertex", np.arange(state.n, dtype=np.int64).reshape(-1, 1))
     initial_volume = state.total_volume
     summary_path = out_dir / "summary.json"
     started = _time.time()
@@ -107,9 +107,16 @@ def run(prepared: Prepared, out_dir: Path, on_progress=None) -> dict:
 
     write_json(summary_path, summary(None, "running"))
 
+    cell_writer = SeriesWriter(out_dir, f"{case.name}_cells", formats=("vtu",)) \
+        if hasattr(method, "cell_output") else None
+
     def on_output(s):
         with deferred_interrupt():  # Ctrl-C during a write takes effect once the step is complete
-            writer.write(s.time, s.position, cells, s.point_fields())
+            writer.write(s.time, s.position, ("vertex", np.arange(s.n, dtype=np.int64).reshape(-1, 1)),
+                         s.point_fields())
+            if cell_writer is not None:
+                points, sizes, data = method.cell_output(s)
+                cell_writer.write_polygons(s.time, points, sizes, data)
 
     try:
         result = run_loop(state, method, case.time, g=case.g, manning=case.manning,
@@ -132,6 +139,8 @@ def _settings(case: Case, method) -> dict:
     if case.method == "sph":
         out["sph"] = dict(case.sph.__dict__)
         out["sph"]["momentum"] = getattr(method, "momentum", case.sph.momentum)
+    else:
+        out["nvm"] = dict(case.nvm.__dict__)
     return out
 
 

@@ -20,6 +20,7 @@ class ParticleState:
     g: float = 9.81
     time: float = 0.0
     step: int = 0
+    boundary: np.ndarray | None = None   # 1 for particles a method keeps on a wall, else 0
 
     @property
     def n(self) -> int:
@@ -54,5 +55,5 @@ class ParticleState:
             "froude": self.froude,
             "volume": self.volume,
             "particle_id": self.particle_id,
-            "boundary": np.zeros(self.n, dtype=np.int8),
+            "boundary": self.boundary if self.boundary is not None else np.zeros(self.n, dtype=np.int8),
         }

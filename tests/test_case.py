@@ -84,9 +84,14 @@ def test_small_cases_parse_with_expected_values():
     assert case.time.cfl == 0.4 and case.time.dt is None        # neither cfl nor dt: CFL 0.4
 
 
+BUNDLED = {"cylindrical_sph", "dambreak_1d_sph", "dambreak_channel_sph", "stagnation",
+           "dambreak_channel", "channel_converging", "channel_diverging", "channel_contraction_slight",
+           "channel_contraction_sudden", "cylindrical", "cylindrical_square"}
+
+
 def test_all_bundled_cases_parse(cases_dir):
     files = sorted(cases_dir.glob("*.yaml"))
-    assert {f.stem for f in files} == {"cylindrical_sph", "dambreak_1d_sph", "dambreak_channel_sph", "stagnation"}
+    assert {f.stem for f in files} == BUNDLED
     for f in files:
         case = load_case(f)
         assert case.name == f.stem
@@ -582,5 +587,11 @@ def test_set_invalid_key_path(case_file):
 
 
 def test_method_override(case_file):
-    assert load_case(case_file, [], "nvm").method == "nvm"      # parsed; the CLI reports it unavailable
-    assert load_case(case_file, ["method=nvm"]).method == "nvm"
+    with pytest.raises(CaseError, match=r"^method: nvm needs a 2D domain"):   # case_file is 1D
+        load_case(case_file, [], "nvm")
+    two_d = ["domain.rectangle={x: [0, 10], y: [0, 2]}", "initial.depth=1.0", "reference=null"]
+    assert load_case(case_file, two_d, "nvm").method == "nvm"
+    assert load_case(case_file, two_d + ["method=nvm"]).method == "nvm"
+    with pytest.raises(CaseError, match=r"^time\.cfl: NVM is stable for CFL <= 0\.5"):
+        load_case(case_file, two_d + ["time.cfl=0.8"], "nvm")
+    assert load_case(case_file, two_d + ["time.cfl=0.8", "nvm.cfl_limit=1.0"], "nvm").warnings

@@ -111,11 +111,11 @@ def test_malformed_set(runner):
                      "time.end: must be a number, got the text 'ten'")
 
 
-def test_method_nvm_is_not_available(runner, tmp_path):
+def test_method_nvm_needs_a_2d_domain(runner, tmp_path):
     for command in ("check", "run"):
         extra = ["--out", tmp_path / "out"] if command == "run" else []
         assert_bad_input(invoke(runner, command, "dambreak_1d_sph", "--method", "nvm", *extra),
-                         "nvm", "not available")
+                         "method: nvm needs a 2D domain")
     assert not (tmp_path / "out").exists()
 
 
@@ -137,8 +137,8 @@ def test_cases_lists_the_bundled_cases(runner, cases_dir):
     result = invoke(runner, "cases")
     assert result.exit_code == 0
     lines = result.stdout.strip().splitlines()
-    assert [line.split()[0] for line in lines] == ["cylindrical_sph", "dambreak_1d_sph",
-                                                    "dambreak_channel_sph", "stagnation"]
+    assert [line.split()[0] for line in lines] == sorted(f.stem for f in cases_dir.glob("*.yaml"))
+    assert len(lines) == 11
     for line in lines:
         name = line.split()[0]
         description = yaml.safe_load((cases_dir / f"{name}.yaml").read_text())["description"]

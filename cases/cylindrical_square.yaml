@@ -1,0 +1,14 @@
+name: cylindrical_square
+description: NVM cylindrical dam break as `cylindrical`, on a square lattice (the source's comparison)
+method: nvm
+time:
+  end: 5.0
+  cfl: 0.4
+  output_interval: 1.0
+domain:
+  rectangle: {x: [-50.0, 50.0], y: [-50.0, 50.0]}
+particles:
+  count: 10000
+  layout: square
+initial:
+  depth: {type: column, center: [0.0, 0.0], radius: 5.0, inside: 1.0, outside: 0.95}

@@ -1,0 +1,403 @@
+"""Natural-neighbour interpolation by local Bowyer–Watson insertion (SPEC §3, source chapter 4).
+
+To interpolate at a point p, p is located by walking the triangulation from a
+nearby triangle; the cavity of triangles whose circumcircle contains p is grown
+across interior edges only (walls and dropped triangles stop it: the constrained
+version of the method). The cavity boundary vertices are p's natural neighbours
+K; the circumcentres c of the triangles (p, K_k, K_k+1) are the vertices of p's
+would-be Voronoi cell.
+
+    Laplace (non-Sibsonian) weights   phi_K ∝ s_K / |p - x_K|, s_K the length of p's cell edge with K (4.8)
+    Sibson weights                    phi_K ∝ area p's cell takes from K's cell (4.3)
+
+Both are a partition of unity, reproduce linear fields and interpolate at nodes.
+A point on a boundary edge (p's cell would be unbounded) gets the 1D linear
+weights of the edge's two end nodes, the limit of both formulas.
+
+The functions apply the weights to nodal fields directly, so nothing of size
+(points x neighbours) is stored.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+LAPLACE = 0
+SIBSON = 1
+MAXC = 64          # triangles in one cavity
+
+
+@njit(cache=True, inline="always")
+def _orient(ax, ay, bx, by, px, py):
+    return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+
+
+@njit(cache=True)
+def locate(points, simplices, neighbors, px, py, start):
+    """Triangle containing p found by walking from `start`.
+
+    Returns (triangle, exit edge): exit edge is -1 when p is inside, or the local
+    edge k (opposite vertex k) of a boundary triangle that p lies beyond (p outside
+    the triangulated domain, normally by round-off only).
+    """
+    t = start
+    scale = 0.0
+    for k in range(3):
+        v = simplices[t, k]
+        scale = max(scale, abs(points[v, 0] - px) + abs(points[v, 1] - py))
+    tol = -1e-13 * scale * scale
+    # stochastic visibility walk: the edge to cross is tried from a rotating start, so the
+    # walk cannot cycle (it terminates on any triangulation with probability one)
+    seed = 12345
+    for _ in range(1000000):
+        seed = (seed * 1103515245 + 12345) & 0x7FFFFFFF
+        first = seed % 3
+        crossed = -1
+        for r in range(3):
+            k = (first + r) % 3
+            a = simplices[t, (k + 1) % 3]
+            b = simplices[t, (k + 2) % 3]
+            if _orient(points[a, 0], points[a, 1], points[b, 0], points[b, 1], px, py) < tol:
+                crossed = k
+                break
+        if crossed < 0:
+            return t, -1
+        nxt = neighbors[t, crossed]
+        if nxt < 0:
+            return t, crossed
+        t = nxt
+    return t, -2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _circumcentre(ax, ay, bx, by, cx, cy):
+    bx -= ax
+    by -= ay
+    cx -= ax
+    cy -= ay
+    d = 2.0 * (bx * cy - by * cx)
+    b2 = bx * bx + by * by
+    c2 = cx * cx + cy * cy
+    return ax + (cy * b2 - by * c2) / d, ay + (bx * c2 - cx * b2) / d
+
+
+@njit(cache=True, error_model="numpy")
+def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mode, out_idx, out_w):
+    """Natural-neighbour weights of point p into out_idx/out_w; returns their number (0 if it failed)."""
+    t, exit_edge = locate(points, simplices, neighbors, px, py, start)
+    if exit_edge >= 0:
+        e0, e1 = simplices[t, (exit_edge + 1) % 3], simplices[t, (exit_edge + 2) % 3]
+        if _segment_gap(points, e0, e1, px, py) > 1e-9 * _edge_length(points, e0, e1):
+            # the walk hit a wall that p is not on (around a re-entrant corner): search all triangles
+            t = _brute_locate(points, simplices, px, py)
+            exit_edge = -1 if t >= 0 else -2
+        else:                    # on (or by round-off beyond) a boundary edge: clamp onto it
+            return _edge_weights(points, e0, e1, px, py, out_idx, out_w)
+    if exit_edge == -2:
+        return 0
+    # barycentric coordinates: a node, or a point on a boundary edge
+    a, b, c = simplices[t, 0], simplices[t, 1], simplices[t, 2]
+    area = _orient(points[a, 0], points[a, 1], points[b, 0], points[b, 1], points[c, 0], points[c, 1])
+    for k in range(3):
+        v = simplices[t, k]
+        if abs(points[v, 0] - px) + abs(points[v, 1] - py) <= 1e-12 * np.sqrt(area):
+            out_idx[0] = v
+            out_w[0] = 1.0
+            return 1
+    for k in range(3):
+        e0 = simplices[t, (k + 1) % 3]
+        e1 = simplices[t, (k + 2) % 3]
+        lam = _orient(points[e0, 0], points[e0, 1], points[e1, 0], points[e1, 1], px, py) / area
+        if neighbors[t, k] < 0 and lam <= 1e-12:
+            return _edge_weights(points, e0, e1, px, py, out_idx, out_w)
+    # Bowyer–Watson cavity, grown from t across interior edges
+    cav = np.empty(MAXC, dtype=np.int64)
+    cav[0] = t
+    ncav = 1
+    head = 0
+    while head < ncav:
+        s = cav[head]
+        head += 1
+        for k in range(3):
+            nb = neighbors[s, k]
+            if nb < 0:
+                continue
+            seen = False
+            for q in range(ncav):
+                if cav[q] == nb:
+                    seen = True
+                    break
+            if seen:
+                continue
+            dx = px - centre[nb, 0]
+            dy = py - centre[nb, 1]
+            if dx * dx + dy * dy < radius2[nb] * (1.0 - 1e-12) and ncav < MAXC:
+                cav[ncav] = nb
+                ncav += 1
+    # boundary edges (a -> b, counter-clockwise around p), chained into a cycle
+    nbd = 0
+    ea = np.empty(MAXC + 2, dtype=np.int64)
+    eb = np.empty(MAXC + 2, dtype=np.int64)
+    et = np.empty(MAXC + 2, dtype=np.int64)
+    for q in range(ncav):
+        s = cav[q]
+        for k in range(3):
+            nb = neighbors[s, k]
+            inside = False
+            if nb >= 0:
+                for r in range(ncav):
+                    if cav[r] == nb:
+                        inside = True
+                        break
+            if not inside:
+                ea[nbd] = simplices[s, (k + 1) % 3]
+                eb[nbd] = simplices[s, (k + 2) % 3]
+                et[nbd] = s
+                nbd += 1
+    order = np.empty(nbd, dtype=np.int64)
+    order[0] = 0
+    for q in range(1, nbd):
+        want = eb[order[q - 1]]
+        found = -1
+        for r in range(nbd):
+            if ea[r] == want:
+                found = r
+                break
+        if found < 0:
+            return 0
+        order[q] = found
+    # circumcentres of the new triangles (p, a, b)
+    ccx = np.empty(nbd)
+    ccy = np.empty(nbd)
+    for q in range(nbd):
+        e = order[q]
+        ccx[q], ccy[q] = _circumcentre(px, py, points[ea[e], 0], points[ea[e], 1],
+                                       points[eb[e], 0], points[eb[e], 1])
+    total = 0.0
+    for q in range(nbd):
+        e = order[q]
+        v = ea[e]                       # natural neighbour between new triangles q - 1 and q
+        prev = q - 1 if q > 0 else nbd - 1
+        dx = points[v, 0] - px
+        dy = points[v, 1] - py
+        d = np.sqrt(dx * dx + dy * dy)
+        if mode == LAPLACE:
+            # signed length of the cell edge from c[prev] to c[q], counter-clockwise around p
+            s = ((ccx[q] - ccx[prev]) * (-dy) + (ccy[q] - ccy[prev]) * dx) / d
+            w = s / d
+        else:
+            w = _stolen_area(points, simplices, neighbors, centre, cav, ncav, v, et[order[prev]], et[e],
+                             ccx[prev], ccy[prev], ccx[q], ccy[q])
+        out_idx[q] = v
+        out_w[q] = w
+        total += w
+    ok = total != 0.0 and np.isfinite(total)
+    for q in range(nbd):
+        out_w[q] /= total
+        ok = ok and np.isfinite(out_w[q])
+    if ok:
+        return nbd
+    # degenerate cavity (p on a circle, a flat new triangle): linear interpolation in t is still exact
+    for k in range(3):
+        e0 = simplices[t, (k + 1) % 3]
+        e1 = simplices[t, (k + 2) % 3]
+        out_idx[k] = simplices[t, k]
+        out_w[k] = _orient(points[e0, 0], points[e0, 1], points[e1, 0], points[e1, 1], px, py) / area
+    return 3
+
+
+@njit(cache=True, error_model="numpy")
+def _stolen_area(points, simplices, neighbors, centre, cav, ncav, v, t_first, t_last, c0x, c0y, c1x, c1y):
+    """Area of v's old cell that p's new cell takes: polygon c0, c1 and the old circumcentres around v.
+
+    t_first holds the cavity edge (v_prev, v), t_last the edge (v, v_next); the walk goes
+    from t_last around v through the cavity back to t_first.
+    """
+    xs = np.empty(MAXC + 2)
+    ys = np.empty(MAXC + 2)
+    xs[0], ys[0] = c0x, c0y
+    xs[1], ys[1] = c1x, c1y
+    m = 2
+    t = t_last
+    for _ in range(MAXC):
+        xs[m], ys[m] = centre[t, 0], centre[t, 1]
+        m += 1
+        if t == t_first:
+            break
+        i = 0
+        for k in range(3):
+            if simplices[t, k] == v:
+                i = k
+        nxt = neighbors[t, (i + 1) % 3]     # across the edge (w, v) that is not the one we came by
+        inside = False
+        if nxt >= 0:
+            for r in range(ncav):
+                if cav[r] == nxt:
+                    inside = True
+                    break
+        if not inside:
+            break
+        t = nxt
+    area = 0.0
+    for k in range(m):
+        k1 = k + 1 if k + 1 < m else 0
+        area += xs[k] * ys[k1] - xs[k1] * ys[k]
+    return -0.5 * area
+
+
+@njit(cache=True)
+def _brute_locate(points, simplices, px, py):
+    """The triangle containing p by testing them all (-1 when none does)."""
+    best, best_min = -1, -np.inf
+    for t in range(simplices.shape[0]):
+        lo = np.inf
+        for k in range(3):
+            a = simplices[t, (k + 1) % 3]
+            b = simplices[t, (k + 2) % 3]
+            lo = min(lo, _orient(points[a, 0], points[a, 1], points[b, 0], points[b, 1], px, py))
+        if lo > best_min:
+            best, best_min = t, lo
+    return best
+
+
+@njit(cache=True, inline="always")
+def _edge_length(points, a, b):
+    return np.sqrt((points[b, 0] - points[a, 0]) ** 2 + (points[b, 1] - points[a, 1]) ** 2)
+
+
+@njit(cache=True)
+def _segment_gap(points, a, b, px, py):
+    ex = points[b, 0] - points[a, 0]
+    ey = points[b, 1] - points[a, 1]
+    t = ((px - points[a, 0]) * ex + (py - points[a, 1]) * ey) / (ex * ex + ey * ey)
+    t = min(max(t, 0.0), 1.0)
+    return np.sqrt((px - points[a, 0] - t * ex) ** 2 + (py - points[a, 1] - t * ey) ** 2)
+
+
+@njit(cache=True, inline="always")
+def _edge_weights(points, a, b, px, py, out_idx, out_w):
+    ex = points[b, 0] - points[a, 0]
+    ey = points[b, 1] - points[a, 1]
+    t = ((px - points[a, 0]) * ex + (py - points[a, 1]) * ey) / (ex * ex + ey * ey)
+    t = min(max(t, 0.0), 1.0)
+    out_idx[0], out_w[0] = a, 1.0 - t
+    out_idx[1], out_w[1] = b, t
+    return 2
+
+
+@njit(cache=True, parallel=True)
+def interpolate(points, simplices, neighbors, centre, radius2, query, start, values, mode, out):
+    """out[q] = sum_K phi_K(query[q]) values[K]; returns the number of points that failed (0)."""
+    failed = 0
+    for q in prange(query.shape[0]):
+        idx = np.empty(MAXC + 2, dtype=np.int64)
+        w = np.empty(MAXC + 2)
+        n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q], mode,
+                       idx, w)
+        if n == 0:
+            failed += 1
+            for c in range(values.shape[1]):
+                out[q, c] = np.nan
+            continue
+        for c in range(values.shape[1]):
+            acc = 0.0
+            for k in range(n):
+                acc += w[k] * values[idx[k], c]
+            out[q, c] = acc
+    return failed
+
+
+def interpolate_fields(tri, query, start_triangles, values, mode=LAPLACE):
+    """Natural-neighbour interpolation of nodal `values` (N,) or (N, k) at `query` (M, 2)."""
+    vals = np.asarray(values, dtype=float)
+    flat = vals.ndim == 1
+    vals2 = np.ascontiguousarray(vals.reshape(len(vals), -1))
+    out = np.empty((len(query), vals2.shape[1]))
+    failed = interpolate(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2,
+                         np.ascontiguousarray(query, dtype=float), np.ascontiguousarray(start_triangles),
+                         vals2, mode, out)
+    if failed:
+        bad = np.nonzero(~np.isfinite(out[:, 0]))[0]
+        q = query[bad[0]]
+        raise RuntimeError(f"natural-neighbour interpolation failed at {failed} point(s), "
+                           f"first at ({q[0]:.6g}, {q[1]:.6g})")
+    return out[:, 0] if flat else out
+
+
+@njit(cache=True, parallel=True)
+def _weights_pass(points, simplices, neighbors, centre, radius2, query, start, mode, offsets, idx_out, w_out,
+                  fill):
+    """Count (fill False) or store (fill True) the weights of every query point."""
+    failed = 0
+    for q in prange(query.shape[0]):
+        idx = np.empty(MAXC + 2, dtype=np.int64)
+        w = np.empty(MAXC + 2)
+        n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q], mode,
+                       idx, w)
+        if n == 0:
+            failed += 1
+        if not fill:
+            offsets[q + 1] = n
+        else:
+            s = offsets[q]
+            for k in range(n):
+                idx_out[s + k] = idx[k]
+                w_out[s + k] = w[k]
+    return failed
+
+
+class Weights:
+    """Natural-neighbour weights of many points (CSR): apply them, or scatter with their transpose."""
+
+    def __init__(self, offsets: np.ndarray, index: np.ndarray, weight: np.ndarray, n_nodes: int):
+        self.offsets, self.index, self.weight, self.n_nodes = offsets, index, weight, n_nodes
+
+    def apply(self, values: np.ndarray) -> np.ndarray:
+        """sum_K phi_K(point) values[K] for every point."""
+        vals = np.ascontiguousarray(np.asarray(values, dtype=float).reshape(len(values), -1))
+        out = _apply(self.offsets, self.index, self.weight, vals)
+        return out[:, 0] if np.ndim(values) == 1 else out
+
+    def scatter(self, point_values: np.ndarray) -> np.ndarray:
+        """The transpose: node K receives sum_points phi_K(point) point_values[point]."""
+        vals = np.ascontiguousarray(np.asarray(point_values, dtype=float).reshape(len(point_values), -1))
+        out = _scatter(self.offsets, self.index, self.weight, vals, self.n_nodes)
+        return out[:, 0] if np.ndim(point_values) == 1 else out
+
+
+@njit(cache=True, parallel=True)
+def _apply(offsets, index, weight, values):
+    out = np.zeros((offsets.shape[0] - 1, values.shape[1]))
+    for q in prange(offsets.shape[0] - 1):
+        for k in range(offsets[q], offsets[q + 1]):
+            for c in range(values.shape[1]):
+                out[q, c] += weight[k] * values[index[k], c]
+    return out
+
+
+@njit(cache=True)
+def _scatter(offsets, index, weight, values, n_nodes):
+    out = np.zeros((n_nodes, values.shape[1]))
+    for q in range(offsets.shape[0] - 1):
+        for k in range(offsets[q], offsets[q + 1]):
+            for c in range(values.shape[1]):
+                out[index[k], c] += weight[k] * values[q, c]
+    return out
+
+
+def weights(tri, query, start_triangles, mode=LAPLACE) -> Weights:
+    query = np.ascontiguousarray(query, dtype=float)
+    start = np.ascontiguousarray(start_triangles)
+    offsets = np.zeros(len(query) + 1, dtype=np.int64)
+    dummy_i = np.empty(0, dtype=np.int64)
+    dummy_w = np.empty(0)
+    failed = _weights_pass(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start,
+                           mode, offsets, dummy_i, dummy_w, False)
+    if failed:
+        raise RuntimeError(f"natural-neighbour interpolation failed at {failed} point(s)")
+    offsets = np.cumsum(offsets)
+    index = np.empty(offsets[-1], dtype=np.int64)
+    weight = np.empty(offsets[-1])
+    _weights_pass(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start, mode,
+                  offsets, index, weight, True)
+    return Weights(offsets, index, weight, tri.n)

@@ -1,0 +1,299 @@
+"""Mass cells (SPEC §3.1, remark 6.1): polygons that carry the water volumes and deform with the flow.
+
+Built from the clipped Voronoi cells at t = 0 (or at a remap). Their vertices are
+shared between neighbouring cells, so the cells keep tiling the domain; each step
+every vertex moves by the natural-neighbour interpolation of the nodes'
+displacement, vertices on a wall slide along it and domain corners stay put.
+The depth of node I is V_I / A_I with V_I fixed: no continuity equation is
+discretised and the volume is conserved exactly.
+
+When a cell inverts, self-intersects or degenerates, the volumes are remapped
+conservatively onto the current Voronoi cells: each old cell hands its volume to
+the new cells in proportion to the area they share with it (polygon overlay), so
+the total is unchanged to round-off.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+from scipy.spatial import cKDTree
+
+from .geometry import MAXV, VoronoiCells
+
+INTERIOR = -1
+CORNER = -2
+
+
+@dataclass
+class MassCells:
+    vertices: np.ndarray      # (V, 2)
+    kind: np.ndarray          # (V,) INTERIOR, CORNER, or k >= 0: slides along domain edge k
+    poly_owner: np.ndarray    # (P,) node owning each polygon
+    poly_vert: np.ndarray     # (P + 1,) polygon p uses vert_index[poly_vert[p]:poly_vert[p + 1]]
+    vert_index: np.ndarray
+    hint_node: np.ndarray     # (V,) a node near each vertex (start of the interpolation walk)
+    reference_area: np.ndarray  # (P,) polygon areas when the cells were (re)built
+
+    @classmethod
+    def from_voronoi(cls, cells: VoronoiCells, domain_vertices: np.ndarray, spacing: float) -> "MassCells":
+        """Shared-vertex polygons from the clipped Voronoi cells (coincident vertices merged)."""
+        xy = np.column_stack([cells.x, cells.y])
+        tol = 1e-9 * spacing
+        index = _merge_points(xy, tol)
+        n_unique = int(index.max()) + 1
+        vertices = np.zeros((n_unique, 2))
+        vertices[index] = xy
+        poly_owner, poly_vert, vert_index = [], [0], []
+        for p in range(len(cells.poly_owner)):
+            ids = index[cells.poly_vert[p]:cells.poly_vert[p + 1]]
+            keep = ids != np.roll(ids, 1)            # drop zero-length edges
+            ids = ids[keep] if keep.any() else ids[:1]
+            if len(ids) < 3:
+                continue
+            poly_owner.append(cells.poly_owner[p])
+            vert_index.extend(ids.tolist())
+            poly_vert.append(len(vert_index))
+        poly_owner = np.array(poly_owner, dtype=np.int64)
+        poly_vert = np.array(poly_vert, dtype=np.int64)
+        vert_index = np.array(vert_index, dtype=np.int64)
+        kind = _vertex_kinds(vertices, domain_vertices, tol)
+        hint = np.zeros(n_unique, dtype=np.int64)
+        for p in range(len(poly_owner)):
+            hint[vert_index[poly_vert[p]:poly_vert[p + 1]]] = poly_owner[p]
+        mc = cls(vertices, kind, poly_owner, poly_vert, vert_index, hint, np.zeros(len(poly_owner)))
+        mc.reference_area = mc.polygon_areas()
+        return mc
+
+    def polygon_areas(self) -> np.ndarray:
+        return _polygon_areas(self.poly_vert, self.vert_index, self.vertices)
+
+    def node_areas(self, n_nodes: int) -> np.ndarray:
+        return np.bincount(self.poly_owner, weights=self.polygon_areas(), minlength=n_nodes)
+
+    def move(self, displacement: np.ndarray, domain_vertices: np.ndarray) -> None:
+        """Move the vertices by `displacement` (V, 2): walls slide (tangential part only), corners stay."""
+        _move(self.vertices, self.kind, np.ascontiguousarray(displacement), domain_vertices)
+
+    def distorted(self) -> int:
+        """Number of polygons that are inverted, self-intersecting or collapsed (< 5 % of their built area)."""
+        return int(_count_bad(self.poly_vert, self.vert_index, self.vertices, self.reference_area))
+
+
+def _merge_points(xy: np.ndarray, tol: float) -> np.ndarray:
+    """Index of each point's cluster (points closer than tol are one vertex)."""
+    tree = cKDTree(xy)
+    pairs = tree.query_pairs(tol, output_type="ndarray")
+    parent = np.arange(len(xy))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([find(a) for a in range(len(xy))])
+    _, index = np.unique(roots, return_inverse=True)
+    return index
+
+
+def _vertex_kinds(vertices, domain_vertices, tol):
+    kind = np.full(len(vertices), INTERIOR, dtype=np.int64)
+    m = len(domain_vertices)
+    for k in range(m):
+        a, b = domain_vertices[k], domain_vertices[(k + 1) % m]
+        e = b - a
+        t = (vertices - a) @ e / (e @ e)
+        d = np.linalg.norm(vertices - (a + np.clip(t, 0, 1)[:, None] * e), axis=1)
+        kind[(d <= tol * 10) & (kind == INTERIOR)] = k
+    for c in domain_vertices:
+        kind[np.linalg.norm(vertices - c, axis=1) <= tol * 10] = CORNER
+    return kind
+
+
+@njit(cache=True)
+def _polygon_areas(poly_vert, vert_index, vertices):
+    n = poly_vert.shape[0] - 1
+    out = np.empty(n)
+    for p in range(n):
+        s, e = poly_vert[p], poly_vert[p + 1]
+        a = 0.0
+        for k in range(s, e):
+            k1 = k + 1 if k + 1 < e else s
+            i, j = vert_index[k], vert_index[k1]
+            a += vertices[i, 0] * vertices[j, 1] - vertices[j, 0] * vertices[i, 1]
+        out[p] = 0.5 * a
+    return out
+
+
+@njit(cache=True)
+def _move(vertices, kind, displacement, domain_vertices):
+    m = domain_vertices.shape[0]
+    for v in range(vertices.shape[0]):
+        k = kind[v]
+        if k == CORNER:
+            continue
+        dx, dy = displacement[v, 0], displacement[v, 1]
+        if k >= 0:   # slide: keep the tangential part and stay on the edge segment
+            ax, ay = domain_vertices[k, 0], domain_vertices[k, 1]
+            ex = domain_vertices[(k + 1) % m, 0] - ax
+            ey = domain_vertices[(k + 1) % m, 1] - ay
+            e2 = ex * ex + ey * ey
+            t = ((vertices[v, 0] + dx - ax) * ex + (vertices[v, 1] + dy - ay) * ey) / e2
+            t = min(max(t, 1e-9), 1.0 - 1e-9)
+            vertices[v, 0] = ax + t * ex
+            vertices[v, 1] = ay + t * ey
+        else:
+            vertices[v, 0] += dx
+            vertices[v, 1] += dy
+
+
+@njit(cache=True, parallel=True)
+def _count_bad(poly_vert, vert_index, vertices, reference_area):
+    n = poly_vert.shape[0] - 1
+    bad = 0
+    for p in prange(n):
+        s, e = poly_vert[p], poly_vert[p + 1]
+        a = 0.0
+        for k in range(s, e):
+            k1 = k + 1 if k + 1 < e else s
+            i, j = vert_index[k], vert_index[k1]
+            a += vertices[i, 0] * vertices[j, 1] - vertices[j, 0] * vertices[i, 1]
+        a *= 0.5
+        if a <= 0.05 * reference_area[p] or _self_intersecting(vert_index[s:e], vertices):
+            bad += 1
+    return bad
+
+
+@njit(cache=True)
+def _self_intersecting(ids, vertices):
+    n = ids.shape[0]
+    for a in range(n):
+        p1 = vertices[ids[a]]
+        p2 = vertices[ids[(a + 1) % n]]
+        for b in range(a + 2, n):
+            if a == 0 and b == n - 1:
+                continue
+            p3 = vertices[ids[b]]
+            p4 = vertices[ids[(b + 1) % n]]
+            d1 = (p2[0] - p1[0]) * (p3[1] - p1[1]) - (p2[1] - p1[1]) * (p3[0] - p1[0])
+            d2 = (p2[0] - p1[0]) * (p4[1] - p1[1]) - (p2[1] - p1[1]) * (p4[0] - p1[0])
+            d3 = (p4[0] - p3[0]) * (p1[1] - p3[1]) - (p4[1] - p3[1]) * (p1[0] - p3[0])
+            d4 = (p4[0] - p3[0]) * (p2[1] - p3[1]) - (p4[1] - p3[1]) * (p2[0] - p3[0])
+            if d1 * d2 < 0 and d3 * d4 < 0:
+                return True
+    return False
+
+
+# --------------------------------------------------------------------------- conservative remap
+@njit(cache=True)
+def _clip_convex(sx, sy, n, cx, cy, m, ox, oy, tx, ty):
+    """Sutherland–Hodgman: polygon s (any simple shape) inside convex CCW polygon c; returns vertex count."""
+    for k in range(n):
+        ox[k], oy[k] = sx[k], sy[k]
+    cnt = n
+    for e in range(m):
+        if cnt == 0:
+            break
+        ax, ay = cx[e], cy[e]
+        bx, by = cx[(e + 1) % m], cy[(e + 1) % m]
+        ex, ey = bx - ax, by - ay
+        out = 0
+        for k in range(cnt):
+            k0 = k - 1 if k > 0 else cnt - 1
+            px, py = ox[k], oy[k]
+            qx, qy = ox[k0], oy[k0]
+            sp = ex * (py - ay) - ey * (px - ax)
+            sq = ex * (qy - ay) - ey * (qx - ax)
+            if sp >= 0:
+                if sq < 0 and out < tx.shape[0]:
+                    t = sq / (sq - sp)
+                    tx[out], ty[out] = qx + t * (px - qx), qy + t * (py - qy)
+                    out += 1
+                if out < tx.shape[0]:
+                    tx[out], ty[out] = px, py
+                    out += 1
+            elif sq >= 0 and out < tx.shape[0]:
+                t = sq / (sq - sp)
+                tx[out], ty[out] = qx + t * (px - qx), qy + t * (py - qy)
+                out += 1
+        for k in range(out):
+            ox[k], oy[k] = tx[k], ty[k]
+        cnt = out
+    area = 0.0
+    for k in range(cnt):
+        k1 = k + 1 if k + 1 < cnt else 0
+        area += ox[k] * oy[k1] - ox[k1] * oy[k]
+    return 0.5 * area
+
+
+@njit(cache=True, parallel=True)
+def _overlaps(old_owner, old_vert, old_index, old_xy, cand_start, cand, new_poly_vert, new_x, new_y,
+              new_poly_owner, out_node, out_area):
+    """For each old polygon, its overlap area with each candidate new polygon (flat, cand order)."""
+    n_old = old_owner.shape[0]
+    for p in prange(n_old):
+        s, e = old_vert[p], old_vert[p + 1]
+        n = e - s
+        sx = np.empty(4 * MAXV)
+        sy = np.empty(4 * MAXV)
+        ox = np.empty(4 * MAXV)
+        oy = np.empty(4 * MAXV)
+        tx = np.empty(4 * MAXV)
+        ty = np.empty(4 * MAXV)
+        for k in range(n):
+            sx[k] = old_xy[old_index[s + k], 0]
+            sy[k] = old_xy[old_index[s + k], 1]
+        for q in range(cand_start[p], cand_start[p + 1]):
+            newp = cand[q]
+            cs, ce = new_poly_vert[newp], new_poly_vert[newp + 1]
+            out_node[q] = new_poly_owner[newp]
+            out_area[q] = _clip_convex(sx, sy, n, new_x[cs:ce], new_y[cs:ce], ce - cs, ox, oy, tx, ty)
+
+
+def remap_volumes(mass: MassCells, volume: np.ndarray, cells: VoronoiCells, nbr_offsets, nbrs) -> np.ndarray:
+    """Hand each old mass cell's volume to the new Voronoi cells it overlaps, in proportion to the overlap.
+
+    Candidates are the new cells of the owner and of its neighbours two rings out;
+    the shares are normalised by the area actually found, so every old volume is
+    passed on whole and the total is conserved to round-off.
+    """
+    n_nodes = len(volume)
+    old_area = np.bincount(mass.poly_owner, weights=np.maximum(mass.polygon_areas(), 0.0), minlength=n_nodes)
+    # candidate new polygons of each old polygon: the owner's two-ring neighbourhood
+    cand_start = [0]
+    cand = []
+    for owner in mass.poly_owner:
+        ring = set([int(owner)])
+        for a in list(ring):
+            ring.update(nbrs[nbr_offsets[a]:nbr_offsets[a + 1]].tolist())
+        for a in list(ring):
+            ring.update(nbrs[nbr_offsets[a]:nbr_offsets[a + 1]].tolist())
+        for node in ring:
+            cand.extend(range(cells.poly_start[node], cells.poly_start[node + 1]))
+        cand_start.append(len(cand))
+    cand_start = np.array(cand_start, dtype=np.int64)
+    cand = np.array(cand, dtype=np.int64)
+    out_node = np.empty(len(cand), dtype=np.int64)
+    out_area = np.empty(len(cand))
+    _overlaps(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, cand_start, cand,
+              cells.poly_vert, cells.x, cells.y, cells.poly_owner, out_node, out_area)
+    out_area = np.maximum(out_area, 0.0)
+    poly_of_entry = np.repeat(np.arange(len(mass.poly_owner)), np.diff(cand_start))
+    poly_total = np.bincount(poly_of_entry, weights=out_area, minlength=len(mass.poly_owner))
+    # the volume an old polygon carries: its share of the owner's volume, by area
+    poly_area = np.maximum(mass.polygon_areas(), 0.0)
+    poly_volume = volume[mass.poly_owner] * poly_area / np.maximum(old_area[mass.poly_owner], 1e-300)
+    given = poly_total > 0
+    share = out_area / np.maximum(poly_total[poly_of_entry], 1e-300)
+    new_volume = np.zeros(n_nodes)
+    np.add.at(new_volume, out_node, poly_volume[poly_of_entry] * share)
+    # whatever an owner could not hand on (collapsed polygons, no overlap found) stays with it
+    handed = np.bincount(mass.poly_owner[given], weights=poly_volume[given], minlength=n_nodes)
+    new_volume += volume - handed
+    return new_volume

@@ -1,0 +1,427 @@
+"""The Natural Volume Method for the shallow-water equations (SPEC §3, source chapters 6 and 7).
+
+Each evaluation:
+1. the mass cells' vertices move by the natural-neighbour interpolation of the
+   nodes' displacement since the last evaluation (walls slide, corners stay);
+   depth h_I = V_I / (area of I's mass cells);
+2. the Delaunay triangulation of the current nodes is repaired by edge flips (or
+   rebuilt), and their Voronoi cells clipped to the domain are built;
+3. the accelerations, by one of two momentum forms:
+
+   compatible (default): the pressure acts on the mass cells. Each mass cell J has
+   a flat free surface eta_J = h_J + z(x_J); its pressure pushes every vertex v with
+   (g/2)(eta_J - z(v))^2 dA_J/dv, and the vertex forces go to the nodes with the
+   same natural-neighbour weights that move the vertices (their transpose):
+
+       F_I = sum_v phi_I(v) sum_{J around v} (g/2)(eta_J - z(v))^2 dA_J/dv,   a_I = F_I / V_I
+
+   It is minus the derivative of the cells' potential energy, so on a flat bed it
+   conserves momentum and energy exactly and no mode can grow, and it is zero for a
+   lake at rest on any bed and any node layout (the areas around a vertex sum to a
+   constant).
+
+   source: (7.9) on the Voronoi cell, with the factor 1/2 the source drops (SPEC §3),
+
+       a_I = -(1/A_I) sum_edges (g eta~_e + Pi_IJ / 2) n_e s_e,
+
+   eta~ at the edge midpoint by natural-neighbour interpolation (or the mean).
+
+   Both add the Rusanov viscosity Pi_IJ = -alpha lambda_IJ u_IJ.r_IJ / sqrt(r^2 + eps^2)
+   on the Voronoi edges (alpha where nodes approach, alpha_expansion where they recede).
+
+Walls: nodes are seeded on every wall; wall nodes slide along it (the normal
+velocity and acceleration are removed) and corner nodes stay. The nodes then
+cover the domain, interpolation is exact for linear fields up to the walls, and
+wall edges close the Green-theorem contour exactly.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+from scipy.spatial import cKDTree
+
+from ..case import CaseError
+from ..geometry import Domain
+from ..state import ParticleState
+from . import geometry as geo
+from .interpolation import LAPLACE, SIBSON, interpolate_fields, weights
+from .masscells import MassCells, remap_volumes
+from .parameters import NVMParameters
+from .seeding import boundary_nodes, interior_lattice
+
+INTERIOR_NODE = -1
+CORNER_NODE = -2
+INTERNAL = geo.INTERNAL
+
+
+class NVMSolver:
+    name = "nvm"
+
+    def __init__(self, params: NVMParameters, domain: Domain, bed, g: float, spacing: float):
+        if domain.dim != 2:
+            raise CaseError("method: nvm needs a 2D domain (polygon or rectangle); use sph for a 1D interval")
+        if any(kind != "wall" for kind in domain.edge_kinds):
+            raise CaseError("domain.boundaries: nvm handles walls only so far")
+        self.params = params
+        self.domain = domain
+        self.bed_field = bed
+        self.g = float(g)
+        self.spacing = float(spacing)
+        self.mode = SIBSON if params.interpolation == "sibson" else LAPLACE
+        self.pieces = geo.convex_pieces(domain)
+        self.packed = geo.pieces_arrays(self.pieces)
+        self.convex = len(self.pieces) == 1
+        self.momentum = params.momentum
+        self.tri: geo.Triangulation | None = None
+        self.cells: geo.VoronoiCells | None = None
+        self.mass: MassCells | None = None
+        self.vertex_weights = None
+        self.node_kind = np.empty(0, dtype=np.int64)
+        self.counts = {"remaps": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0}
+        self._prev_position = None
+
+    # ------------------------------------------------------------------ seeding
+    def seed(self, case) -> ParticleState:
+        """Nodes on every wall (corners included) and an interior lattice; depth from the initial state."""
+        s = case.particles.spacing
+        bpos, bedge, bcorner = boundary_nodes(self.domain, s)
+        inner = interior_lattice(self.domain, s, case.particles.layout or "hex", case.particles.center,
+                                 self.params.jitter)
+        pos = np.ascontiguousarray(np.concatenate([bpos, inner]))
+        kind = np.concatenate([np.where(bcorner, CORNER_NODE, bedge), np.full(len(inner), INTERIOR_NODE)])
+        depth = case.initial.depth_at(pos, case.bed)
+        if np.any(depth <= 0):
+            raise CaseError("initial: nvm needs water everywhere (dry areas are not supported yet); "
+                            f"{int(np.sum(depth <= 0))} node(s) are dry")
+        n = len(pos)
+        self.node_kind = kind.astype(np.int64)
+        self.corner_position = pos.copy()
+        velocity = np.tile(case.initial.velocity, (n, 1))
+        self._constrain_vectors(velocity)
+        return ParticleState(2, pos, velocity, np.zeros(n), depth.copy(), case.bed(pos), np.arange(n), g=case.g)
+
+    def initialise(self, state) -> None:
+        """Voronoi cells of the seeded nodes become the mass cells: V_I = h_I A_I."""
+        if len(self.node_kind) != state.n:   # a state not made by seed(): every node interior
+            self.node_kind = np.full(state.n, INTERIOR_NODE, dtype=np.int64)
+            self.corner_position = state.position.copy()
+        state.boundary = (self.node_kind != INTERIOR_NODE).astype(np.int8)
+        self._geometry(state)
+        self.mass = MassCells.from_voronoi(self.cells, self.domain.vertices, self.spacing)
+        state.volume[:] = state.depth * self.mass.node_areas(state.n)
+        self._update_depth(state)
+        self._prev_position = state.position.copy()
+        self.reference_spacing, _, _ = _distance_ratio(state.position, self.tri.nbr_offsets, self.tri.nbrs,
+                                                       np.ones(state.n))
+
+    # ------------------------------------------------------------------ geometry
+    def _geometry(self, state) -> None:
+        """Delaunay (repaired by flips, rebuilt by Qhull when a triangle inverted) and the Voronoi cells."""
+        if self.tri is None or self.tri.n != state.n:
+            self.tri = geo.triangulate(state.position, self.domain, self.convex)
+            self.counts["qhull_rebuilds"] += 1
+        else:
+            self.tri, rebuilt = geo.update(self.tri, state.position, self.domain, self.convex)
+            self.counts["qhull_rebuilds"] += int(rebuilt)
+        self.cells = geo.voronoi_cells(self.tri, self.packed, self.spacing)
+
+    def _start_triangles(self, nodes: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(np.maximum(self.tri.node_tri[nodes], 0))
+
+    def _update_depth(self, state) -> None:
+        """h = V / mass-cell area, the bed under the nodes, and the weights that carry the vertices."""
+        state.depth = state.volume / self.mass.node_areas(state.n)
+        state.bed = self.bed_field(state.position)
+        self.vertex_weights = weights(self.tri, self.mass.vertices, self._start_triangles(self.mass.hint_node),
+                                      self.mode)
+
+    def _remap(self, state) -> None:
+        """Volumes onto the current Voronoi cells, conservatively; they become the new mass cells."""
+        state.volume[:] = remap_volumes(self.mass, state.volume, self.cells, self.tri.nbr_offsets, self.tri.nbrs)
+        self.mass = MassCells.from_voronoi(self.cells, self.domain.vertices, self.spacing)
+        self.counts["remaps"] += 1
+
+    # ------------------------------------------------------------------ the method
+    def accelerations(self, state, velocity=None) -> np.ndarray:
+        velocity = np.ascontiguousarray(state.velocity if velocity is None else velocity)
+        displacement = state.position - self._prev_position
+        if np.any(displacement):   # with the weights of the configuration the nodes moved from
+            self.mass.move(self.vertex_weights.apply(displacement), self.domain.vertices)
+        self._geometry(state)
+        if self.params.remap and self.mass.distorted():
+            self._remap(state)
+        self._update_depth(state)
+        eta = state.depth + state.bed
+        cells = self.cells
+        eps = self.params.eps * self.spacing
+        force = _viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, state.position,
+                                velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps)
+        if self.params.momentum == "compatible":
+            mass = self.mass
+            vertex_force = _vertex_forces(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, eta,
+                                          self.bed_field(mass.vertices), self.g)
+            acc = (self.vertex_weights.scatter(vertex_force) + force) / state.volume[:, None]
+        else:
+            # (7.9): viscous flux Pi/2 per unit depth on the Voronoi cell, pressure g eta~
+            acc = -self.g * self.gradient(eta) + force / (state.depth * cells.area)[:, None]
+        self._constrain_vectors(acc)
+        self._prev_position = state.position.copy()
+        return acc
+
+    def gradient(self, values: np.ndarray) -> np.ndarray:
+        """Green-theorem gradient on the Voronoi cells, (1/A_I) sum_e f~_e n_e s_e (SPEC §3).
+
+        f~ at every edge midpoint (walls included) by natural-neighbour interpolation,
+        or the mean of the two nodes with `flux: mean`; exact for linear fields on any layout.
+        """
+        cells = self.cells
+        mids, owners = _edge_midpoints(cells.poly_start, cells.poly_vert, cells.x, cells.y)
+        edge = interpolate_fields(self.tri, mids, self._start_triangles(owners), values, self.mode)
+        if self.params.flux == "mean":
+            neighbour = cells.label >= 0
+            edge[neighbour] = 0.5 * (values[owners[neighbour]] + values[cells.label[neighbour]])
+        return _green(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, cells.area, edge)
+
+    def _constrain_vectors(self, vec: np.ndarray) -> None:
+        """Slip walls: wall nodes keep the tangential part only; corner nodes keep nothing."""
+        on_wall = self.node_kind >= 0
+        if np.any(on_wall):
+            edges = self.node_kind[on_wall]
+            v = self.domain.vertices
+            t = v[(edges + 1) % len(v)] - v[edges]
+            t /= np.linalg.norm(t, axis=1)[:, None]
+            vec[on_wall] = np.sum(vec[on_wall] * t, axis=1)[:, None] * t
+        vec[self.node_kind == CORNER_NODE] = 0.0
+
+    def constrain(self, state, velocity) -> int:
+        """Keep wall nodes on their wall segment, corners in place, interior nodes inside the domain."""
+        self._constrain_vectors(velocity)
+        kind = self.node_kind
+        v = self.domain.vertices
+        on_wall = np.nonzero(kind >= 0)[0]
+        if len(on_wall):
+            a = v[kind[on_wall]]
+            e = v[(kind[on_wall] + 1) % len(v)] - a
+            t = np.sum((state.position[on_wall] - a) * e, axis=1) / np.sum(e * e, axis=1)
+            state.position[on_wall] = a + np.clip(t, 1e-6, 1 - 1e-6)[:, None] * e
+        corners = kind == CORNER_NODE
+        state.position[corners] = self.corner_position[corners]
+        inner = np.nonzero(kind == INTERIOR_NODE)[0]
+        pos, vel = state.position[inner], velocity[inner]
+        moved = self.domain.reflect_inside(pos, vel)
+        if moved:
+            state.position[inner], velocity[inner] = pos, vel
+        return moved
+
+    def stable_dt(self, state, cfl: float) -> float:
+        """dt = CFL min_I sqrt(A_I) / max_I (c_I + |u_I|), on the Voronoi cell sizes (SPEC §3)."""
+        signal = np.sqrt(self.g * state.depth) + np.linalg.norm(state.velocity, axis=1)
+        return cfl * float(np.sqrt(np.min(self.cells.area))) / float(np.max(signal))
+
+    def check(self, state) -> str | None:
+        if not self.params.remap:
+            bad = self.mass.distorted()
+            if bad:
+                return f"{bad} mass cell(s) inverted or tangled (nvm.remap is off)"
+        return None
+
+    # ------------------------------------------------------------------ adaptivity (SPEC §3, 6.5)
+    def adapt(self, state):
+        """Merge nodes that came too close, split where they spread (distance ratio R, (6.19)).
+
+        R_I = min_J d_IJ / min_J d0_IJ over natural neighbours J; R < 0.1 merges I with its
+        nearest neighbour (at the midpoint, momentum kept), R > 1.9 inserts a node halfway to
+        the farthest neighbour. Only interior nodes adapt. The volumes are then remapped onto
+        the new Voronoi cells, which conserves the total exactly. Returns True when nodes changed.
+        """
+        if not self.params.adapt:
+            return False
+        ratio, nearest, farthest = _distance_ratio(state.position, self.tri.nbr_offsets, self.tri.nbrs,
+                                                   self.reference_spacing)
+        interior = self.node_kind == INTERIOR_NODE
+        merge = np.nonzero(interior & (ratio < 0.1) & interior[nearest])[0]
+        split = np.nonzero(interior & (ratio > 1.9))[0]
+        if len(merge) == 0 and len(split) == 0:
+            return False
+        keep = np.ones(state.n, dtype=bool)
+        target = np.arange(state.n)           # where each old node's water goes before the remap
+        moved_pos = state.position.copy()
+        moved_vel = state.velocity.copy()
+        for i in merge:   # pairs, each node at most once
+            j = nearest[i]
+            if not (keep[i] and keep[j]) or target[i] != i or i == j:
+                continue
+            vi, vj = state.volume[i], state.volume[j]
+            moved_pos[i] = 0.5 * (state.position[i] + state.position[j])
+            moved_vel[i] = (vi * state.velocity[i] + vj * state.velocity[j]) / (vi + vj)
+            keep[j] = False
+            target[j] = i
+        split = split[keep[split] & (target[split] == split)]
+        new_pos = 0.5 * (state.position[split] + state.position[farthest[split]])
+        new_vel = interpolate_fields(self.tri, new_pos, self._start_triangles(split), state.velocity, self.mode) \
+            if len(split) else np.empty((0, 2))
+        new_index = (np.cumsum(keep) - 1)[target]
+        n_kept = int(keep.sum())
+        n_new = n_kept + len(split)
+        volume = np.zeros(n_new)
+        volume[:n_kept] = np.bincount(new_index, weights=state.volume, minlength=n_kept)
+        old_mass = self.mass
+        old_mass.poly_owner = new_index[old_mass.poly_owner]
+        self.counts["merges"] += state.n - n_kept
+        self.counts["splits"] += len(split)
+        state.position = np.ascontiguousarray(np.concatenate([moved_pos[keep], new_pos]))
+        state.velocity = np.ascontiguousarray(np.concatenate([moved_vel[keep], new_vel]))
+        next_id = int(state.particle_id.max()) + 1
+        state.particle_id = np.concatenate([state.particle_id[keep], next_id + np.arange(len(split))])
+        self.node_kind = np.concatenate([self.node_kind[keep], np.full(len(split), INTERIOR_NODE)])
+        self.corner_position = np.concatenate([self.corner_position[keep], new_pos])
+        self.reference_spacing = np.concatenate([self.reference_spacing[keep], 0.5 * self.reference_spacing[split]])
+        state.boundary = (self.node_kind != INTERIOR_NODE).astype(np.int8)
+        self.tri = None
+        self._geometry(state)
+        # the old mass cells, now owned by the surviving nodes, hand their water to the new cells
+        state.volume = remap_volumes(old_mass, volume, self.cells, self.tri.nbr_offsets, self.tri.nbrs)
+        self.mass = MassCells.from_voronoi(self.cells, self.domain.vertices, self.spacing)
+        self._update_depth(state)
+        self._prev_position = state.position.copy()
+        return True
+
+    # ------------------------------------------------------------------ sampling and output
+    def sample_depth(self, state, points: np.ndarray) -> np.ndarray:
+        """Depth at arbitrary points by natural-neighbour interpolation of the nodal depths (0 outside)."""
+        points = np.ascontiguousarray(points, dtype=float)
+        _, nearest = cKDTree(state.position).query(points)
+        inside = self.domain.contains(points)
+        out = np.zeros(len(points))
+        if np.any(inside):
+            out[inside] = interpolate_fields(self.tri, points[inside], self._start_triangles(nearest[inside]),
+                                             state.depth, self.mode)
+        return out
+
+    def cell_output(self, state):
+        """The Voronoi cells as polygons with their node's values, for the `<name>_cells` series."""
+        c = self.cells
+        points = np.column_stack([c.x, c.y])
+        owner = c.poly_owner
+        velocity3 = np.zeros((len(owner), 3))
+        velocity3[:, :2] = state.velocity[owner]
+        data = {"depth": state.depth[owner], "free_surface": (state.depth + state.bed)[owner],
+                "bed": state.bed[owner], "velocity": velocity3, "particle_id": state.particle_id[owner]}
+        return points, np.diff(c.poly_vert), data
+
+    def momentum_cell_volume(self, state) -> float:
+        """The depth integrated over the Voronoi (momentum) cells: sum_I h_I A_I."""
+        return float(np.sum(state.depth * self.cells.area))
+
+    def diagnostics(self) -> dict:
+        return {"momentum_form": self.momentum, "interpolation": self.params.interpolation, **self.counts}
+
+
+# --------------------------------------------------------------------------- compiled kernels
+@njit(cache=True)
+def _vertex_forces(poly_owner, poly_vert, vert_index, vertices, eta, bed_at_vertex, g):
+    """f_v = sum over the cells J around vertex v of (g/2)(eta_J - z(v))^2 dA_J/dv.
+
+    Minus the derivative of the potential energy sum_J int_J g (eta_J^2 - z^2)/2 of cells
+    with a flat free surface: zero for a lake at rest whatever the bed and the cell shapes,
+    since the areas of the cells around a vertex sum to a constant.
+    """
+    out = np.zeros((vertices.shape[0], 2))
+    for p in range(poly_owner.shape[0]):
+        s, e = poly_vert[p], poly_vert[p + 1]
+        eta_j = eta[poly_owner[p]]
+        for k in range(s, e):
+            kp = k - 1 if k > s else e - 1
+            kn = k + 1 if k + 1 < e else s
+            v, vp, vn = vert_index[k], vert_index[kp], vert_index[kn]
+            h = eta_j - bed_at_vertex[v]
+            p_v = 0.5 * g * h * h
+            # dA/dv_k of a counter-clockwise polygon: half the perpendicular of v_next - v_prev
+            out[v, 0] += p_v * 0.5 * (vertices[vn, 1] - vertices[vp, 1])
+            out[v, 1] += p_v * 0.5 * (vertices[vp, 0] - vertices[vn, 0])
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha, alpha_expansion, eps):
+    """Rusanov viscosity as an antisymmetric flux h_IJ Pi_IJ / 2 through each Voronoi edge (a force)."""
+    n = poly_start.shape[0] - 1
+    out = np.zeros((n, 2))
+    eps2 = eps * eps
+    for i in prange(n):
+        ci = np.sqrt(g * depth[i])
+        for p in range(poly_start[i], poly_start[i + 1]):
+            s, e = poly_vert[p], poly_vert[p + 1]
+            for k in range(s, e):
+                j = label[k]
+                if j < 0:
+                    continue
+                k1 = k + 1 if k + 1 < e else s
+                rx = pos[i, 0] - pos[j, 0]
+                ry = pos[i, 1] - pos[j, 1]
+                vr = (vel[i, 0] - vel[j, 0]) * rx + (vel[i, 1] - vel[j, 1]) * ry
+                lam = 0.5 * (ci + np.sqrt(g * depth[j]))
+                a = alpha if vr < 0.0 else alpha_expansion
+                pi_ij = -a * lam * vr / np.sqrt(rx * rx + ry * ry + eps2)
+                f = 0.25 * (depth[i] + depth[j]) * pi_ij
+                # outward normal times length of the counter-clockwise edge: (dy, -dx)
+                out[i, 0] -= f * (y[k1] - y[k])
+                out[i, 1] -= f * (x[k] - x[k1])
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _green(poly_start, poly_vert, x, y, label, area, edge_value):
+    n = poly_start.shape[0] - 1
+    out = np.zeros((n, 2))
+    for i in prange(n):
+        for p in range(poly_start[i], poly_start[i + 1]):
+            s, e = poly_vert[p], poly_vert[p + 1]
+            for k in range(s, e):
+                if label[k] == INTERNAL:
+                    continue
+                k1 = k + 1 if k + 1 < e else s
+                out[i, 0] += edge_value[k] * (y[k1] - y[k])
+                out[i, 1] += edge_value[k] * (x[k] - x[k1])
+        out[i, 0] /= area[i]
+        out[i, 1] /= area[i]
+    return out
+
+
+@njit(cache=True)
+def _edge_midpoints(poly_start, poly_vert, x, y):
+    """Midpoint of the edge leaving every cell vertex, and the node owning it."""
+    n_vert = x.shape[0]
+    mids = np.empty((n_vert, 2))
+    owner = np.empty(n_vert, dtype=np.int64)
+    for i in range(poly_start.shape[0] - 1):
+        for p in range(poly_start[i], poly_start[i + 1]):
+            s, e = poly_vert[p], poly_vert[p + 1]
+            for k in range(s, e):
+                k1 = k + 1 if k + 1 < e else s
+                mids[k, 0] = 0.5 * (x[k] + x[k1])
+                mids[k, 1] = 0.5 * (y[k] + y[k1])
+                owner[k] = i
+    return mids, owner
+
+
+@njit(cache=True)
+def _distance_ratio(pos, offsets, nbrs, reference):
+    """R_I = min_J d_IJ / reference_I, with the nearest and the farthest natural neighbour."""
+    n = pos.shape[0]
+    ratio = np.empty(n)
+    nearest = np.empty(n, dtype=np.int64)
+    farthest = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        dmin, dmax = np.inf, -1.0
+        nearest[i] = i
+        farthest[i] = i
+        for q in range(offsets[i], offsets[i + 1]):
+            j = nbrs[q]
+            d = np.sqrt((pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2)
+            if d < dmin:
+                dmin, nearest[i] = d, j
+            if d > dmax:
+                dmax, farthest[i] = d, j
+        ratio[i] = dmin / reference[i]
+    return ratio, nearest, farthest
