@@ -202,6 +202,11 @@ def check(case, method, overrides):
         rows.append(("sph", f"{s.kernel}, l = {s.smoothing:g} x spacing ({s.smoothing_length}), "
                             f"{s.viscosity} viscosity (alpha {s.alpha:g}), correction {s.correction}, "
                             f"momentum {prepared.method.momentum}"))
+    else:
+        v = c.nvm
+        rows.append(("nvm", f"{v.momentum} momentum, {v.interpolation} interpolation, viscosity alpha {v.alpha:g} "
+                            f"(receding {v.alpha_expansion:g}), remap {'on' if v.remap else 'off'}, "
+                            f"adapt {'on' if v.adapt else 'off'}"))
     if c.reference is not None:
         rows.append(("reference", c.reference.kind))
     width = max(len(k) for k, _ in rows)

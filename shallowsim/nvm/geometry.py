@@ -304,15 +304,23 @@ def _node_neighbours(n, simp):
 # --------------------------------------------------------------------------- Voronoi cells
 @njit(cache=True, inline="always")
 def _clip(ax, ay, al, n, nx, ny, c, label, bx, by, bl):
-    """Keep the part of polygon a (edge k runs from vertex k to k + 1, label al[k]) with nx x + ny y <= c."""
+    """Keep the part of polygon a (edge k runs from vertex k to k + 1, label al[k]) with nx x + ny y <= c.
+
+    A cut between convex pieces (INTERNAL) that lies on the clip line becomes an edge with the clip
+    label: the bisector runs along the cut, and the neighbour is what lies across it.
+    """
     m = 0
+    on_line = 1e-10 * (nx * nx + ny * ny) + 1e-13 * abs(c)
     for k in range(n):
         k1 = k + 1 if k + 1 < n else 0
         x0, y0, x1, y1 = ax[k], ay[k], ax[k1], ay[k1]
         s0 = nx * x0 + ny * y0 - c
         s1 = nx * x1 + ny * y1 - c
+        lk = al[k]
+        if lk == INTERNAL and abs(s0) <= on_line and abs(s1) <= on_line:
+            lk = label
         if s0 <= 0.0:
-            bx[m], by[m], bl[m] = x0, y0, al[k]
+            bx[m], by[m], bl[m] = x0, y0, lk
             m += 1
             if s1 > 0.0:  # leaving: the rest of the way runs along the clip line
                 t = s0 / (s0 - s1)
@@ -320,21 +328,16 @@ def _clip(ax, ay, al, n, nx, ny, c, label, bx, by, bl):
                 m += 1
         elif s1 <= 0.0:   # entering: from the entry point the edge continues as edge k
             t = s0 / (s0 - s1)
-            bx[m], by[m], bl[m] = x0 + t * (x1 - x0), y0 + t * (y1 - y0), al[k]
+            bx[m], by[m], bl[m] = x0 + t * (x1 - x0), y0 + t * (y1 - y0), lk
             m += 1
     return m
 
 
 @njit(cache=True)
-def _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, out_y, out_l, out_nv, tol_area):
-    """The clipped Voronoi cell of node i: one convex polygon per domain piece it meets."""
+def _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, out_y, out_l, out_nv, tol_area,
+          ax, ay, al, bx, by, bl):
+    """The clipped Voronoi cell of node i: one convex polygon per domain piece it meets (a*, b* are scratch)."""
     xi, yi = points[i, 0], points[i, 1]
-    ax = np.empty(MAXV)
-    ay = np.empty(MAXV)
-    al = np.empty(MAXV, dtype=np.int64)
-    bx = np.empty(MAXV)
-    by = np.empty(MAXV)
-    bl = np.empty(MAXV, dtype=np.int64)
     npoly = 0
     for p in range(piece_nv.shape[0]):
         n = piece_nv[p]
@@ -367,20 +370,49 @@ def _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, ou
 
 
 @njit(cache=True, parallel=True)
+def _cells_pass(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area, fill, npoly, nvert,
+                poly_start, vert_start, poly_owner, poly_vert, vx, vy, vl):
+    """Count (fill False) or store (fill True) every cell; scratch arrays are allocated once per chunk."""
+    n = points.shape[0]
+    chunk = 64
+    for c in prange((n + chunk - 1) // chunk):
+        out_x = np.empty((MAXSUB, MAXV))
+        out_y = np.empty((MAXSUB, MAXV))
+        out_l = np.empty((MAXSUB, MAXV), dtype=np.int64)
+        out_nv = np.empty(MAXSUB, dtype=np.int64)
+        ax = np.empty(MAXV)
+        ay = np.empty(MAXV)
+        al = np.empty(MAXV, dtype=np.int64)
+        bx = np.empty(MAXV)
+        by = np.empty(MAXV)
+        bl = np.empty(MAXV, dtype=np.int64)
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            k = _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, out_y, out_l, out_nv,
+                      tol_area, ax, ay, al, bx, by, bl)
+            if not fill:
+                npoly[i] = k
+                nvert[i] = out_nv[:k].sum()
+                continue
+            v = vert_start[i]
+            for p in range(k):
+                poly = poly_start[i] + p
+                poly_owner[poly] = i
+                poly_vert[poly] = v
+                for q in range(out_nv[p]):
+                    vx[v], vy[v], vl[v] = out_x[p, q], out_y[p, q], out_l[p, q]
+                    v += 1
+
+
+@njit(cache=True)
 def _cells(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area):
     """All cells in two passes (count, fill): flat polygons with their owner node."""
     n = points.shape[0]
     npoly = np.zeros(n, dtype=np.int64)
     nvert = np.zeros(n, dtype=np.int64)
-    for i in prange(n):
-        out_x = np.empty((MAXSUB, MAXV))
-        out_y = np.empty((MAXSUB, MAXV))
-        out_l = np.empty((MAXSUB, MAXV), dtype=np.int64)
-        out_nv = np.empty(MAXSUB, dtype=np.int64)
-        k = _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, out_y, out_l, out_nv,
-                  tol_area)
-        npoly[i] = k
-        nvert[i] = out_nv[:k].sum()
+    empty_i = np.empty(0, dtype=np.int64)
+    empty_f = np.empty(0)
+    _cells_pass(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area, False, npoly, nvert,
+                empty_i, empty_i, empty_i, empty_i, empty_f, empty_f, empty_i)
     poly_start = np.zeros(n + 1, dtype=np.int64)   # node -> its polygons
     vert_start = np.zeros(n + 1, dtype=np.int64)   # node -> its vertices
     for i in range(n):
@@ -393,21 +425,8 @@ def _cells(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area):
     vy = np.empty(vert_start[n])
     vl = np.empty(vert_start[n], dtype=np.int64)
     poly_vert[n_poly] = vert_start[n]
-    for i in prange(n):
-        out_x = np.empty((MAXSUB, MAXV))
-        out_y = np.empty((MAXSUB, MAXV))
-        out_l = np.empty((MAXSUB, MAXV), dtype=np.int64)
-        out_nv = np.empty(MAXSUB, dtype=np.int64)
-        k = _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, out_y, out_l, out_nv,
-                  tol_area)
-        v = vert_start[i]
-        for p in range(k):
-            poly = poly_start[i] + p
-            poly_owner[poly] = i
-            poly_vert[poly] = v
-            for q in range(out_nv[p]):
-                vx[v], vy[v], vl[v] = out_x[p, q], out_y[p, q], out_l[p, q]
-                v += 1
+    _cells_pass(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area, True, npoly, nvert,
+                poly_start, vert_start, poly_owner, poly_vert, vx, vy, vl)
     return poly_start, poly_owner, poly_vert, vx, vy, vl
 
 

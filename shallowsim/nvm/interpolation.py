@@ -82,8 +82,13 @@ def _circumcentre(ax, ay, bx, by, cx, cy):
 
 
 @njit(cache=True, error_model="numpy")
-def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mode, out_idx, out_w):
-    """Natural-neighbour weights of point p into out_idx/out_w; returns their number (0 if it failed)."""
+def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mode, out_idx, out_w, iscratch,
+               fscratch):
+    """Natural-neighbour weights of point p into out_idx/out_w; returns their number (0 if it failed).
+
+    iscratch (5 (MAXC + 2) ints) and fscratch (4 (MAXC + 2) floats) are work space reused by the caller.
+    """
+    m2 = MAXC + 2
     t, exit_edge = locate(points, simplices, neighbors, px, py, start)
     if exit_edge >= 0:
         e0, e1 = simplices[t, (exit_edge + 1) % 3], simplices[t, (exit_edge + 2) % 3]
@@ -111,7 +116,7 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
         if neighbors[t, k] < 0 and lam <= 1e-12:
             return _edge_weights(points, e0, e1, px, py, out_idx, out_w)
     # Bowyer–Watson cavity, grown from t across interior edges
-    cav = np.empty(MAXC, dtype=np.int64)
+    cav = iscratch[0:MAXC]
     cav[0] = t
     ncav = 1
     head = 0
@@ -136,9 +141,9 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
                 ncav += 1
     # boundary edges (a -> b, counter-clockwise around p), chained into a cycle
     nbd = 0
-    ea = np.empty(MAXC + 2, dtype=np.int64)
-    eb = np.empty(MAXC + 2, dtype=np.int64)
-    et = np.empty(MAXC + 2, dtype=np.int64)
+    ea = iscratch[m2:2 * m2]
+    eb = iscratch[2 * m2:3 * m2]
+    et = iscratch[3 * m2:4 * m2]
     for q in range(ncav):
         s = cav[q]
         for k in range(3):
@@ -154,7 +159,7 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
                 eb[nbd] = simplices[s, (k + 2) % 3]
                 et[nbd] = s
                 nbd += 1
-    order = np.empty(nbd, dtype=np.int64)
+    order = iscratch[4 * m2:4 * m2 + nbd]
     order[0] = 0
     for q in range(1, nbd):
         want = eb[order[q - 1]]
@@ -167,8 +172,8 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
             return 0
         order[q] = found
     # circumcentres of the new triangles (p, a, b)
-    ccx = np.empty(nbd)
-    ccy = np.empty(nbd)
+    ccx = fscratch[0:nbd]
+    ccy = fscratch[m2:m2 + nbd]
     for q in range(nbd):
         e = order[q]
         ccx[q], ccy[q] = _circumcentre(px, py, points[ea[e], 0], points[ea[e], 1],
@@ -187,7 +192,8 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
             w = s / d
         else:
             w = _stolen_area(points, simplices, neighbors, centre, cav, ncav, v, et[order[prev]], et[e],
-                             ccx[prev], ccy[prev], ccx[q], ccy[q])
+                             ccx[prev], ccy[prev], ccx[q], ccy[q], fscratch[2 * m2:3 * m2],
+                             fscratch[3 * m2:4 * m2])
         out_idx[q] = v
         out_w[q] = w
         total += w
@@ -207,14 +213,12 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
 
 
 @njit(cache=True, error_model="numpy")
-def _stolen_area(points, simplices, neighbors, centre, cav, ncav, v, t_first, t_last, c0x, c0y, c1x, c1y):
+def _stolen_area(points, simplices, neighbors, centre, cav, ncav, v, t_first, t_last, c0x, c0y, c1x, c1y, xs, ys):
     """Area of v's old cell that p's new cell takes: polygon c0, c1 and the old circumcentres around v.
 
     t_first holds the cavity edge (v_prev, v), t_last the edge (v, v_next); the walk goes
     from t_last around v through the cavity back to t_first.
     """
-    xs = np.empty(MAXC + 2)
-    ys = np.empty(MAXC + 2)
     xs[0], ys[0] = c0x, c0y
     xs[1], ys[1] = c1x, c1y
     m = 2
@@ -289,21 +293,26 @@ def _edge_weights(points, a, b, px, py, out_idx, out_w):
 def interpolate(points, simplices, neighbors, centre, radius2, query, start, values, mode, out):
     """out[q] = sum_K phi_K(query[q]) values[K]; returns the number of points that failed (0)."""
     failed = 0
-    for q in prange(query.shape[0]):
+    nq = query.shape[0]
+    chunk = 64
+    for c in prange((nq + chunk - 1) // chunk):
         idx = np.empty(MAXC + 2, dtype=np.int64)
         w = np.empty(MAXC + 2)
-        n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q], mode,
-                       idx, w)
-        if n == 0:
-            failed += 1
-            for c in range(values.shape[1]):
-                out[q, c] = np.nan
-            continue
-        for c in range(values.shape[1]):
-            acc = 0.0
-            for k in range(n):
-                acc += w[k] * values[idx[k], c]
-            out[q, c] = acc
+        iscr = np.empty(5 * (MAXC + 2), dtype=np.int64)
+        fscr = np.empty(4 * (MAXC + 2))
+        for q in range(c * chunk, min(nq, (c + 1) * chunk)):
+            n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q],
+                           mode, idx, w, iscr, fscr)
+            if n == 0:
+                failed += 1
+                for k in range(values.shape[1]):
+                    out[q, k] = np.nan
+                continue
+            for k in range(values.shape[1]):
+                acc = 0.0
+                for r in range(n):
+                    acc += w[r] * values[idx[r], k]
+                out[q, k] = acc
     return failed
 
 
@@ -329,20 +338,25 @@ def _weights_pass(points, simplices, neighbors, centre, radius2, query, start, m
                   fill):
     """Count (fill False) or store (fill True) the weights of every query point."""
     failed = 0
-    for q in prange(query.shape[0]):
+    nq = query.shape[0]
+    chunk = 64
+    for c in prange((nq + chunk - 1) // chunk):
         idx = np.empty(MAXC + 2, dtype=np.int64)
         w = np.empty(MAXC + 2)
-        n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q], mode,
-                       idx, w)
-        if n == 0:
-            failed += 1
-        if not fill:
-            offsets[q + 1] = n
-        else:
-            s = offsets[q]
-            for k in range(n):
-                idx_out[s + k] = idx[k]
-                w_out[s + k] = w[k]
+        iscr = np.empty(5 * (MAXC + 2), dtype=np.int64)
+        fscr = np.empty(4 * (MAXC + 2))
+        for q in range(c * chunk, min(nq, (c + 1) * chunk)):
+            n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q],
+                           mode, idx, w, iscr, fscr)
+            if n == 0:
+                failed += 1
+            if not fill:
+                offsets[q + 1] = n
+            else:
+                s = offsets[q]
+                for k in range(n):
+                    idx_out[s + k] = idx[k]
+                    w_out[s + k] = w[k]
     return failed
 
 

@@ -193,16 +193,25 @@ def _self_intersecting(ids, vertices):
 # --------------------------------------------------------------------------- conservative remap
 @njit(cache=True)
 def _clip_convex(sx, sy, n, cx, cy, m, ox, oy, tx, ty):
-    """Sutherland–Hodgman: polygon s (any simple shape) inside convex CCW polygon c; returns vertex count."""
+    """Sutherland–Hodgman: polygon s (any simple shape) inside convex CCW polygon c; returns its area.
+
+    Clip edges of round-off length (the duplicate vertices a clipped Voronoi cell has at degenerate,
+    cocircular vertices) are skipped: their direction is noise and would cut the subject anywhere.
+    """
     for k in range(n):
         ox[k], oy[k] = sx[k], sy[k]
     cnt = n
+    extent2 = 0.0
+    for e in range(1, m):
+        extent2 = max(extent2, (cx[e] - cx[0]) ** 2 + (cy[e] - cy[0]) ** 2)
     for e in range(m):
         if cnt == 0:
             break
         ax, ay = cx[e], cy[e]
         bx, by = cx[(e + 1) % m], cy[(e + 1) % m]
         ex, ey = bx - ax, by - ay
+        if ex * ex + ey * ey <= 1e-18 * extent2:
+            continue
         out = 0
         for k in range(cnt):
             k0 = k - 1 if k > 0 else cnt - 1
