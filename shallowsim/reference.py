@@ -5,6 +5,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.optimize import brentq
 
 
@@ -86,3 +87,96 @@ def lake_at_rest(points, bed, level: float):
     """Depth max(level - z, 0) and zero velocity: the steady state a well-balanced scheme keeps."""
     z = bed(points)
     return np.maximum(level - z, 0.0), np.zeros((len(points), 2))
+
+
+# --------------------------------------------------------------------------- radial dam break
+@dataclass(frozen=True)
+class RadialSolution:
+    r: np.ndarray           # cell centres
+    depth: np.ndarray
+    velocity: np.ndarray    # radial velocity
+    t: float
+
+
+def radial_dambreak(t: float, radius: float, h_inside: float, h_outside: float, r_max: float,
+                    cells: int = 4000, g: float = 9.81, cfl: float = 0.45) -> RadialSolution:
+    """The cylindrical dam break by a fine 1D radial finite-volume solution (SPEC §6).
+
+    Solves d(r h)/dt + d(r h u)/dr = 0 and d(r h u)/dt + d(r (h u^2 + g h^2/2))/dr = g h^2/2
+    on [0, r_max] with HLL fluxes, minmod-limited linear reconstruction of h and u and
+    Heun's (SSP-RK2) time stepping; a reflecting centre and a transmissive outer edge. With
+    4000 cells to r_max the result is a reference for particle runs of any practical resolution.
+    """
+    if t <= 0:
+        r = (np.arange(cells) + 0.5) * (r_max / cells)
+        return RadialSolution(r, np.where(r < radius, h_inside, h_outside), np.zeros(cells), 0.0)
+    return RadialSolution(*_radial_fv(float(t), float(radius), float(h_inside), float(h_outside), float(r_max),
+                                      int(cells), float(g), float(cfl)), float(t))
+
+
+@njit(cache=True)
+def _radial_fv(t_end, radius, h_in, h_out, r_max, n, g, cfl):
+    dr = r_max / n
+    r = (np.arange(n) + 0.5) * dr
+    faces = np.arange(n + 1) * dr
+    h = np.where(r < radius, h_in, h_out)
+    q = np.zeros(n)                        # h u
+    t = 0.0
+    while t < t_end:
+        u = q / h
+        smax = np.max(np.abs(u) + np.sqrt(g * h))
+        dt = min(cfl * dr / smax, t_end - t)
+        h1, q1 = _radial_stage(h, q, r, faces, dr, dt, g)
+        h2, q2 = _radial_stage(h1, q1, r, faces, dr, dt, g)
+        h = 0.5 * (h + h2)
+        q = 0.5 * (q + q2)
+        t += dt
+    return r, h, q / h
+
+
+@njit(cache=True)
+def _minmod(a, b):
+    if a * b <= 0.0:
+        return 0.0
+    return a if abs(a) < abs(b) else b
+
+
+@njit(cache=True)
+def _radial_stage(h, q, r, faces, dr, dt, g):
+    n = h.shape[0]
+    u = q / h
+    dh = np.zeros(n)
+    du = np.zeros(n)
+    for i in range(1, n - 1):
+        dh[i] = _minmod(h[i] - h[i - 1], h[i + 1] - h[i])
+        du[i] = _minmod(u[i] - u[i - 1], u[i + 1] - u[i])
+    fh = np.zeros(n + 1)
+    fq = np.zeros(n + 1)
+    for f in range(1, n + 1):          # face f between cells f - 1 and f; the centre face f = 0 carries nothing
+        hl = h[f - 1] + 0.5 * dh[f - 1]
+        ul = u[f - 1] + 0.5 * du[f - 1]
+        if f < n:
+            hr = h[f] - 0.5 * dh[f]
+            ur = u[f] - 0.5 * du[f]
+        else:                          # transmissive outer boundary
+            hr, ur = hl, ul
+        cl, cr = np.sqrt(g * hl), np.sqrt(g * hr)
+        sl = min(ul - cl, ur - cr)
+        sr = max(ul + cl, ur + cr)
+        fl_h, fr_h = hl * ul, hr * ur
+        fl_q, fr_q = hl * ul * ul + 0.5 * g * hl * hl, hr * ur * ur + 0.5 * g * hr * hr
+        if sl >= 0.0:
+            fh[f], fq[f] = fl_h, fl_q
+        elif sr <= 0.0:
+            fh[f], fq[f] = fr_h, fr_q
+        else:
+            fh[f] = (sr * fl_h - sl * fr_h + sl * sr * (hr - hl)) / (sr - sl)
+            fq[f] = (sr * fl_q - sl * fr_q + sl * sr * (hr * ur - hl * ul)) / (sr - sl)
+    hn = np.empty(n)
+    qn = np.empty(n)
+    for i in range(n):
+        area = r[i] * dr               # cell volume per radian
+        hn[i] = h[i] - dt / area * (faces[i + 1] * fh[i + 1] - faces[i] * fh[i])
+        # pressure at the faces times the face "length" r, plus the hoop source g h^2/2 dr
+        qn[i] = q[i] - dt / area * (faces[i + 1] * fq[i + 1] - faces[i] * fq[i]) + dt * 0.5 * g * h[i] * h[i] / r[i]
+    return hn, qn

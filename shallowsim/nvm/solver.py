@@ -257,6 +257,7 @@ class NVMSolver:
             keep[j] = False
             target[j] = i
         split = split[keep[split] & (target[split] == split)]
+        split = split[~(np.isin(farthest[split], split) & (farthest[farthest[split]] == split) & (split > farthest[split]))]   # a mutual pair splits once: one node at their midpoint
         new_pos = 0.5 * (state.position[split] + state.position[farthest[split]])
         new_vel = interpolate_fields(self.tri, new_pos, self._start_triangles(split), state.velocity, self.mode) \
             if len(split) else np.empty((0, 2))
