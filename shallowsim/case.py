@@ -257,8 +257,7 @@ def _parse_time(d: dict) -> TimeSpec:
         interval = None
     else:
         interval = _number(t, "output_interval", "time", end / 10.0, exclusive_minimum=0)
-        if interval > end:
-            _fail("time.output_interval", f"must be <= time.end ({end:g}), got {interval:g}")
+        # an interval beyond the end (a shortened run: --set time.end=...) writes the start and the end
         if end / interval > 100000:
             _fail("time.output_interval", f"gives {end / interval:.0f} outputs; at most 100000")
     beta = _number(t, "newmark_beta", "time", 0.0, minimum=0, maximum=0.5)
@@ -523,6 +522,8 @@ def _parse_nvm(d: dict) -> NVMParameters:
     spec.flux = _choice(s, "flux", "nvm", ("laplace", "mean"), spec.flux)
     spec.boundary = _choice(s, "boundary", "nvm", ("slide",), spec.boundary)
     spec.adapt = _boolean(s, "adapt", "nvm", spec.adapt)
+    spec.merge_ratio = _number(s, "merge_ratio", "nvm", spec.merge_ratio, exclusive_minimum=0, maximum=0.9)
+    spec.split_ratio = _number(s, "split_ratio", "nvm", spec.split_ratio, minimum=1.1)
     spec.remap = _boolean(s, "remap", "nvm", spec.remap)
     spec.cfl_limit = _number(s, "cfl_limit", "nvm", spec.cfl_limit, exclusive_minimum=0, maximum=2.0)
     spec.jitter = _number(s, "jitter", "nvm", spec.jitter, minimum=0, maximum=0.3)

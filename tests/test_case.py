@@ -276,9 +276,9 @@ def test_dt_instead_of_cfl():
 
 
 # --------------------------------------------------------------------------- output times
-def test_output_interval_longer_than_end():
-    expect_error(dambreak_1d(**{"time.output_interval": 5.0}), "time.output_interval",
-                 "must be <= time.end (2), got 5")
+def test_output_interval_longer_than_end_writes_start_and_end():
+    case = parse_case(dambreak_1d(**{"time.output_interval": 5.0}))
+    assert list(case.time.output_times()) == [0.0, 2.0]
 
 
 @pytest.mark.parametrize("times, bad", [([0.5, 3.0], "3"), ([0.0, 1.0], "0"), ([-1.0], "-1")])

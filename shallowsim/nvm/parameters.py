@@ -15,6 +15,8 @@ class NVMParameters:
     flux: str = "laplace"              # laplace (eta interpolated at the edge midpoint, (7.9)) | mean
     boundary: str = "slide"            # wall nodes slide along their wall; corner nodes stay
     adapt: bool = False                # merge / split nodes by the distance ratio (6.19)
+    merge_ratio: float = 0.1           # ... merge a node whose ratio R falls below this
+    split_ratio: float = 1.9           # ... insert a node beside one whose ratio R exceeds this
     remap: bool = True                 # remap the mass cells when one inverts or degenerates
     cfl_limit: float = 0.5             # largest time.cfl accepted (raising it prints a warning)
     jitter: float = 0.0                # random displacement of the interior lattice, x spacing

@@ -229,8 +229,8 @@ class NVMSolver:
     def adapt(self, state):
         """Merge nodes that came too close, split where they spread (distance ratio R, (6.19)).
 
-        R_I = min_J d_IJ / min_J d0_IJ over natural neighbours J; R < 0.1 merges I with its
-        nearest neighbour (at the midpoint, momentum kept), R > 1.9 inserts a node halfway to
+        R_I = min_J d_IJ / min_J d0_IJ over natural neighbours J; R < merge_ratio (0.1) merges I with
+        its nearest neighbour (at the midpoint, momentum kept), R > split_ratio (1.9) inserts a node halfway to
         the farthest neighbour. Only interior nodes adapt. The volumes are then remapped onto
         the new Voronoi cells, which conserves the total exactly. Returns True when nodes changed.
         """
@@ -239,8 +239,8 @@ class NVMSolver:
         ratio, nearest, farthest = _distance_ratio(state.position, self.tri.nbr_offsets, self.tri.nbrs,
                                                    self.reference_spacing)
         interior = self.node_kind == INTERIOR_NODE
-        merge = np.nonzero(interior & (ratio < 0.1) & interior[nearest])[0]
-        split = np.nonzero(interior & (ratio > 1.9))[0]
+        merge = np.nonzero(interior & (ratio < self.params.merge_ratio) & interior[nearest])[0]
+        split = np.nonzero(interior & (ratio > self.params.split_ratio))[0]
         if len(merge) == 0 and len(split) == 0:
             return False
         keep = np.ones(state.n, dtype=bool)
@@ -276,7 +276,7 @@ class NVMSolver:
         state.particle_id = np.concatenate([state.particle_id[keep], next_id + np.arange(len(split))])
         self.node_kind = np.concatenate([self.node_kind[keep], np.full(len(split), INTERIOR_NODE)])
         self.corner_position = np.concatenate([self.corner_position[keep], new_pos])
-        self.reference_spacing = np.concatenate([self.reference_spacing[keep], 0.5 * self.reference_spacing[split]])
+        self.reference_spacing = np.concatenate([self.reference_spacing[keep], self.reference_spacing[split]])
         state.boundary = (self.node_kind != INTERIOR_NODE).astype(np.int8)
         self.tri = None
         self._geometry(state)

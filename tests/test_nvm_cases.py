@@ -1,0 +1,236 @@
+"""The NVM solver on the bundled cases and on flows built to exercise remaps and adaptivity.
+
+Thresholds sit above the measured figures (quoted beside them) and well below what a broken
+scheme gives: a pressure force that is not exactly balanced over the bed moves a lake at rest
+by 1e-4 .. 1e-2 m/s within 200 s, a mass cell that leaks changes the volume at 1e-6 or more.
+"""
+import textwrap
+
+import meshio
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import run_in_memory
+
+from shallowsim import simulation
+from shallowsim.analysis import reference_errors
+from shallowsim.case import load_case
+from shallowsim.cli import main
+from shallowsim.integrate import run_loop
+
+
+def _run_yaml(tmp_path, text, setup=None):
+    """Load a case from YAML text, optionally change the prepared state, run it in memory."""
+    path = tmp_path / "case.yaml"
+    path.write_text(textwrap.dedent(text))
+    case = load_case(path, [])
+    prepared = simulation.prepare(case)
+    if setup is not None:
+        setup(prepared)
+    initial_volume = prepared.state.total_volume
+    result = run_loop(prepared.state, prepared.method, case.time, g=case.g, manning=case.manning,
+                      on_output=lambda s: None)
+    return case, prepared, result, initial_volume
+
+
+def _inside(case, state, tol=1e-9):
+    """Every node inside the domain or on its boundary, and the wall nodes on their wall."""
+    on_edge = case.domain.edge_distance(state.position) <= tol
+    return bool(np.all(case.domain.contains(state.position) | on_edge) and np.all(on_edge[state.boundary == 1]))
+
+
+def _volume_checks(prepared, initial_volume, momentum_tolerance=1e-3):
+    state, method = prepared.state, prepared.method
+    assert abs(state.total_volume - initial_volume) <= 1e-12 * initial_volume
+    # the depth on the Voronoi (momentum) cells carries the same water as the mass cells
+    assert abs(method.momentum_cell_volume(state) - state.total_volume) <= momentum_tolerance * initial_volume
+    assert np.all(np.isfinite(state.depth)) and np.all(state.depth > 0)
+
+
+# --------------------------------------------------------------------------- lake at rest (C-property)
+def test_stagnation_lake_at_rest_200s():
+    case, prep, result = run_in_memory("stagnation", ["particles.spacing=5"], method="nvm")
+    assert result.status == "completed", result.message
+    assert prep.state.time == pytest.approx(200.0)
+    errors = reference_errors(case, prep.method, prep.state)
+    assert errors["max_speed"] <= 1e-8                     # measured 3e-11
+    assert errors["max_free_surface_deviation"] <= 1e-8    # measured 4e-11
+
+
+BUMP_LAKE = """
+    name: bump_lake
+    method: nvm
+    time: {end: 20.0, cfl: 0.4}
+    domain:
+      rectangle: {x: [0, 16], y: [0, 16]}
+    particles: {spacing: 0.8, layout: LAYOUT}
+    bed: {type: bump, center: [8, 8], height: 0.8, half_width: 5.0}
+    initial: {free_surface: 1.0}
+    nvm: {jitter: JITTER}
+    reference: {type: lake_at_rest, level: 1.0}
+"""
+
+
+@pytest.mark.parametrize("layout, jitter", [("hex", 0.0), ("square", 0.0), ("hex", 0.25)])
+def test_lake_at_rest_over_a_submerged_2d_bump(tmp_path, layout, jitter):
+    """A round bump rising to 0.2 m under the surface: the water stays still on any node layout."""
+    text = BUMP_LAKE.replace("LAYOUT", layout).replace("JITTER", str(jitter))
+    case, prep, result, volume = _run_yaml(tmp_path, text)
+    assert result.status == "completed", result.message
+    assert prep.state.bed.max() > 0.75                     # the nodes do sit on the bump
+    errors = reference_errors(case, prep.method, prep.state)
+    assert errors["max_speed"] <= 1e-8                     # measured 1e-13 .. 1e-12
+    assert errors["max_free_surface_deviation"] <= 1e-8
+    _volume_checks(prep, volume, momentum_tolerance=1e-9)
+
+
+# --------------------------------------------------------------------------- dam breaks
+def test_channel_dam_break_against_stoker():
+    case, prep, result = run_in_memory("dambreak_channel", ["time.output_interval=30"])
+    assert result.status == "completed", result.message
+    state = prep.state
+    assert 9500 <= state.n <= 10500
+    errors = reference_errors(case, prep.method, state)
+    assert errors["E1_axis"] <= 0.05                       # measured 0.037
+    assert errors["cross_channel_deviation"] <= 0.05       # measured 0.0034
+    assert _inside(case, state)
+    _volume_checks(prep, _initial_volume(case))
+
+
+def _initial_volume(case):
+    prepared = simulation.prepare(case)
+    return prepared.state.total_volume
+
+
+@pytest.mark.parametrize("name, tolerance", [("channel_converging", 0.02),        # measured 0.0087
+                                             ("channel_diverging", 0.02),         # measured 0.0085
+                                             ("channel_contraction_slight", 0.06)])  # measured 0.039
+def test_channels_symmetric_and_conservative(name, tolerance):
+    """Channels symmetric about y = 0: the depth at (x, y) and (x, -y) agree, volume is exact."""
+    case, prep, result = run_in_memory(name, ["time.end=10", "time.output_interval=10"])
+    assert result.status == "completed", result.message
+    state = prep.state
+    x = np.linspace(10.0, case.domain.bounds[1][0] - 10.0, 400)
+    spread = []
+    for y in (5.0, 12.0):
+        upper = prep.method.sample_depth(state, np.column_stack([x, np.full_like(x, y)]))
+        lower = prep.method.sample_depth(state, np.column_stack([x, np.full_like(x, -y)]))
+        spread.append(np.max(np.abs(upper - lower)))
+    amplitude = np.ptp(prep.method.sample_depth(state, np.column_stack([x, 0 * x])))
+    assert max(spread) <= tolerance * amplitude   # the lattice itself is not exactly mirror-symmetric
+    assert _inside(case, state)
+    _volume_checks(prep, _initial_volume(case))
+
+
+def test_sudden_contraction_completes_inside_the_domain():
+    """The non-convex step from 80 m to 20 m: visibility-restricted neighbours, no node escapes."""
+    case, prep, result = run_in_memory("channel_contraction_sudden")
+    assert result.status == "completed", result.message
+    state = prep.state
+    assert _inside(case, state)
+    # nothing sits in the two dry corners beyond the step
+    x, y = state.position.T
+    assert not np.any((x > 100 + 1e-9) & (np.abs(y) > 10 + 1e-9))
+    _volume_checks(prep, _initial_volume(case))
+    # the wave entered the narrow part
+    assert prep.method.sample_depth(state, np.array([[110.0, 0.0]]))[0] > 0.955
+
+
+def test_cylindrical_polar_layout_keeps_axisymmetry_better_than_square():
+    """Depth on the 0 and 45 degree rays at t = 3 s, relative to the disturbance (the source's comparison)."""
+    spread = {}
+    for name in ("cylindrical", "cylindrical_square"):
+        case, prep, result = run_in_memory(name, ["particles.count=4000", "time.end=3", "time.output_interval=3"])
+        assert result.status == "completed", result.message
+        r = np.linspace(0.0, 20.0, 800)
+        ray0 = prep.method.sample_depth(prep.state, np.column_stack([r, 0 * r]))
+        ray45 = prep.method.sample_depth(prep.state, np.column_stack([r, r]) / np.sqrt(2))
+        spread[name] = np.trapezoid(np.abs(ray0 - ray45), r) / np.trapezoid(np.abs(ray0 - 0.95), r)
+    assert spread["cylindrical"] <= 0.04                         # measured 0.026 (0.019 with 10 000 nodes)
+    assert spread["cylindrical_square"] > 3 * spread["cylindrical"]   # measured 0.23 (0.11)
+
+
+# --------------------------------------------------------------------------- remaps and adaptivity
+BOX = """
+    name: box
+    method: nvm
+    time: {end: END, cfl: 0.4, output_interval: END}
+    domain:
+      rectangle: {x: [0, 100], y: [0, 100]}
+    particles: {count: 600}
+    initial: {depth: 1.0}
+    nvm: NVM
+"""
+
+
+def _swirl(prepared):
+    """A rigid rotation about the centre: the walls shear the cells next to them until they tangle."""
+    state = prepared.state
+    r = state.position - 50.0
+    state.velocity[:] = 0.06 * np.column_stack([-r[:, 1], r[:, 0]])
+    prepared.method.constrain(state, state.velocity)
+
+
+def _spread(prepared):
+    """A radial expansion out of the centre: the nodes there draw apart, those at the walls pile up."""
+    state = prepared.state
+    state.velocity[:] = 0.1 * (state.position - 50.0)
+    prepared.method.constrain(state, state.velocity)
+
+
+def test_tangled_mass_cells_are_remapped_conservatively(tmp_path):
+    text = BOX.replace("END", "20.0").replace("NVM", "{}")
+    case, prep, result, volume = _run_yaml(tmp_path, text, _swirl)
+    assert result.status == "completed", result.message
+    assert prep.method.counts["remaps"] > 0
+    _volume_checks(prep, volume, momentum_tolerance=5e-3)
+
+
+def test_without_remap_a_tangled_run_stops_with_a_message(tmp_path):
+    text = BOX.replace("END", "20.0").replace("NVM", "{remap: false}")
+    case, prep, result, volume = _run_yaml(tmp_path, text, _swirl)
+    assert result.status == "failed"
+    assert "mass cell" in result.message and "remap" in result.message
+
+
+def test_adaptivity_merges_and_splits_conserving_volume(tmp_path):
+    text = BOX.replace("END", "4.0").replace("NVM", "{adapt: true, split_ratio: 1.3}")
+    case, prep, result, volume = _run_yaml(tmp_path, text, _spread)
+    assert result.status == "completed", result.message
+    counts = prep.method.counts
+    assert counts["merges"] > 0 and counts["splits"] > 0
+    state = prep.state
+    assert state.n == volume_nodes(case) - counts["merges"] + counts["splits"]
+    assert len(np.unique(state.particle_id)) == state.n
+    assert len(state.velocity) == len(state.depth) == len(state.bed) == len(state.boundary) == state.n
+    assert _inside(case, state)
+    _volume_checks(prep, volume, momentum_tolerance=5e-3)
+
+
+def volume_nodes(case):
+    return simulation.prepare(case).state.n
+
+
+# --------------------------------------------------------------------------- the cells series
+def test_cli_writes_the_voronoi_cells_series(tmp_path):
+    out = tmp_path / "run"
+    result = CliRunner().invoke(main, ["run", "channel_contraction_sudden", "--out", str(out), "--quiet",
+                                       "--set", "time.end=1", "--set", "time.output_interval=0.5"])
+    assert result.exit_code == 0, result.output
+    series = (out / "channel_contraction_sudden_cells.pvd").read_text()
+    files = sorted(out.glob("channel_contraction_sudden_cells_*.vtu"))
+    assert len(files) == 3 and all(f.name in series for f in files)
+    mesh = meshio.read(files[-1])
+    assert {block.type for block in mesh.cells} <= {"polygon", "quad", "triangle"}   # meshio names 3-, 4-gons
+    n_cells = sum(len(block.data) for block in mesh.cells)
+    for name in ("depth", "free_surface", "bed", "velocity", "particle_id"):
+        values = np.concatenate(mesh.cell_data[name])
+        assert len(values) == n_cells and np.all(np.isfinite(values))
+    points = meshio.read(out / "channel_contraction_sudden_00002.vtu").points
+    assert n_cells >= len(points)   # one polygon per node (more where a cell is cut in convex pieces)
+    area = 0.0
+    for block in mesh.cells:
+        for polygon in block.data:
+            x, y = mesh.points[polygon, 0], mesh.points[polygon, 1]
+            area += 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
+    assert area == pytest.approx(100 * 80 + 100 * 20, rel=1e-12)
