@@ -1,10 +1,11 @@
-# shallowsim — `make demo` sets up .venv and runs a bundled case; `make test` runs the test suite.
+# shallowsim — `make demo` sets up .venv and runs a bundled case; `make test` runs the test suite;
+# `make validate` runs every bundled case with both methods and writes validation/REPORT.md.
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test test-slow bench clean
+.PHONY: setup demo test test-slow bench validate clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +28,9 @@ test-slow: setup
 bench: setup
 	$(BIN)/python benchmarks/bench_sph.py
 	$(BIN)/python benchmarks/bench_cases.py
+
+validate: setup
+	$(BIN)/python benchmarks/validate.py --out validation
 
 clean:
 	rm -rf runs .pytest_cache

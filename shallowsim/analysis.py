@@ -6,6 +6,17 @@ W = [x0 - 1.2 sqrt(g hL) t, x0 + 1.2 S t],
     E1 = int_W |h - h_ref| dx / int_W |h_ref - h_R| dx,
 
 with h sampled along a line through the method's own depth field (`sample`).
+
+Every reference also gives the norms of the depth error e = h - h_ref on its samples
+(issue 5), weighted by the samples' share of the line, ray or particle area:
+L1 = sum w |e|, L2 = sqrt(sum w e^2), Linf = max |e| (metres), with sum w = 1:
+
+* stoker, ritter: the axis over the E1 window;
+* lake_at_rest: the free surface against the level at the particles (weights: particle areas);
+* radial: 8 rays from the column's centre to 0.95 of the nearest wall against the 1D radial
+  solution, with E1 = sum int |h - h_ref| dr / sum int |h_ref - h_outside| dr and the rays'
+  spread (largest L1 deviation of one ray from their mean, normalised as E1);
+* bump: the axis against the steady solution, with E1 = int |h - h_ref| / int h_ref.
 """
 from __future__ import annotations
 
@@ -72,18 +83,134 @@ def reference_errors(case, solver, state) -> dict:
     t = state.time
     if ref.kind == "lake_at_rest":
         level = ref.params["level"]
-        return {"reference": "lake_at_rest", "max_speed": float(np.max(state.speed)),
-                "max_free_surface_deviation": float(np.max(np.abs(state.free_surface - level)))}
+        out = {"reference": "lake_at_rest", "max_speed": float(np.max(state.speed)),
+               "max_free_surface_deviation": float(np.max(np.abs(state.free_surface - level)))}
+        area = state.volume / np.maximum(state.depth, 1e-300)
+        out.update(norms(state.free_surface - level, area))
+        return out
     if t <= 0:
         return {}
-    lo, hi = case.domain.bounds
-    y_axis = ref.params.get("axis_y")
-    if y_axis is None:
-        y_axis = 0.5 * (lo[1] + hi[1])
     sample = solver.sample_depth
     sample_fn = lambda pts: sample(state, pts)  # noqa: E731
+    if ref.kind == "radial":
+        return {"reference": "radial", **radial_errors(sample_fn, case, t)}
+    if ref.kind == "bump":
+        x, points = axis_line(case, 2001)
+        h, h_ref = sample_fn(points), reference_depth(case, t, points)
+        return {"reference": "bump", "E1": float(np.trapezoid(np.abs(h - h_ref), x) / np.trapezoid(h_ref, x)),
+                **norms(h - h_ref, trapezoid_weights(x))}
+    lo, hi = case.domain.bounds
+    y_axis = axis_y(case)
     out = {"reference": ref.kind, "E1_axis": e1_on_line(sample_fn, ref.kind, ref.params, case.g, t, y_axis)}
     if case.dim == 2:
         out["cross_channel_deviation"] = cross_channel_deviation(sample_fn, ref.kind, ref.params, case.g, t,
                                                                  (lo[1], hi[1]))
+    w_lo, w_hi = dambreak_window(ref.kind, ref.params, case.g, t)
+    x = np.linspace(w_lo, w_hi, 4001)           # the E1 samples
+    h = sample_fn(np.column_stack([x, np.full(len(x), y_axis)]))
+    out.update(norms(h - dambreak_solution(ref.kind, ref.params, case.g, t, x).depth, trapezoid_weights(x)))
     return out
+
+
+# --------------------------------------------------------------------------- norms and reference fields
+def norms(error, weights=None) -> dict:
+    """L1, L2 (weighted means, weights normalised to sum 1) and Linf of an error sample."""
+    e = np.asarray(error, dtype=float)
+    w = np.ones_like(e) if weights is None else np.asarray(weights, dtype=float)
+    w = w / np.sum(w)
+    return {"L1": float(np.sum(w * np.abs(e))), "L2": float(np.sqrt(np.sum(w * e * e))),
+            "Linf": float(np.max(np.abs(e)))}
+
+
+def trapezoid_weights(x) -> np.ndarray:
+    """Weights of the trapezoidal rule on the increasing samples x."""
+    x = np.asarray(x, dtype=float)
+    w = np.zeros_like(x)
+    dx = np.diff(x)
+    w[:-1] += 0.5 * dx
+    w[1:] += 0.5 * dx
+    return w
+
+
+def axis_y(case) -> float:
+    """The y of the line the depth is compared on: reference.axis_y, else the domain's mid-height."""
+    lo, hi = case.domain.bounds
+    given = case.reference.params.get("axis_y") if case.reference is not None else None
+    return float(given) if given is not None else 0.5 * (lo[1] + hi[1])
+
+
+def axis_line(case, n: int = 2001):
+    """x samples across the domain's extent on the comparison axis, and the (n, 2) points."""
+    lo, hi = case.domain.bounds
+    x = np.linspace(lo[0], hi[0], n)
+    if case.reference is not None and case.reference.kind == "radial":
+        y = case.reference.params["center"][1]
+    else:
+        y = axis_y(case) if case.dim == 2 else 0.0
+    return x, np.column_stack([x, np.full(n, y)])
+
+
+def _wall_distance(domain, point) -> float:
+    v = np.asarray(domain.vertices, dtype=float)
+    a, b = v, np.roll(v, -1, axis=0)
+    ab = b - a
+    s = np.clip(np.einsum("ij,ij->i", point[None, :] - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + s[:, None] * ab - point[None, :], axis=1)))
+
+
+def radial_solution(case, t: float):
+    """The 1D radial reference of a case with reference radial, at time t (computed once, cached)."""
+    p = case.reference.params
+    center = np.asarray(p["center"], dtype=float)
+    r_max = p.get("r_max")
+    if r_max is None:
+        r_max = float(np.max(np.linalg.norm(np.asarray(case.domain.vertices) - center[None, :], axis=1)))
+    return reference.radial_dambreak_cached(t, p["radius"], p["inside"], p["outside"], r_max,
+                                            cells=p.get("cells", 4000), g=case.g)
+
+
+def radial_errors(sample: Sampler, case, t: float, rays: int = 8, n: int = 801) -> dict:
+    p = case.reference.params
+    center = np.asarray(p["center"], dtype=float)
+    sol = radial_solution(case, t)
+    r = np.linspace(0.0, 0.95 * _wall_distance(case.domain, center), n)
+    ref = np.interp(r, sol.r, sol.depth)
+    angles = 2.0 * np.pi * np.arange(rays) / rays
+    profiles = np.array([sample(center[None, :] + r[:, None] * np.array([[math.cos(a), math.sin(a)]]))
+                         for a in angles])
+    scale = rays * np.trapezoid(np.abs(ref - p["outside"]), r)
+    mean = profiles.mean(axis=0)
+    w = trapezoid_weights(r)
+    return {"E1": float(sum(np.trapezoid(np.abs(h - ref), r) for h in profiles) / scale),
+            "ray_spread": float(rays * max(np.trapezoid(np.abs(h - mean), r) for h in profiles) / scale),
+            **norms((profiles - ref[None, :]).ravel(), np.tile(w, rays))}
+
+
+def bump_params(case) -> dict:
+    """The bump reference's parameters with the case's bed (a `bump` bed) and outflow position."""
+    from .fields import Bump
+    p = dict(case.reference.params)
+    bed = case.bed
+    if isinstance(bed, Bump) and np.atleast_1d(bed.center).size == 1:
+        p.update(center=float(np.atleast_1d(bed.center)[0]), height=bed.height, half_width=bed.half_width)
+    p["length"] = float(case.domain.bounds[1][0])
+    return p
+
+
+def reference_depth(case, t: float, points) -> np.ndarray | None:
+    """The reference depth of the case at (N, 2) points and time t; None without a reference."""
+    ref = case.reference
+    if ref is None:
+        return None
+    points = np.asarray(points, dtype=float)
+    if ref.kind in ("stoker", "ritter"):
+        return dambreak_solution(ref.kind, ref.params, case.g, t, points[:, 0]).depth
+    if ref.kind == "lake_at_rest":
+        return np.maximum(ref.params["level"] - case.bed(points), 0.0)
+    if ref.kind == "radial":
+        sol = radial_solution(case, t)
+        r = np.linalg.norm(points - np.asarray(ref.params["center"], dtype=float)[None, :], axis=1)
+        return np.interp(r, sol.r, sol.depth)
+    if ref.kind == "bump":
+        return reference.bump_steady(points[:, 0], bump_params(case), case.g).depth
+    return None

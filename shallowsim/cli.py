@@ -1,4 +1,4 @@
-"""Command-line interface: `shallowsim run | check | cases`. Click commands only; no numerics here."""
+"""Command-line interface: `shallowsim run | check | sweep | plot | cases`. Click commands only; no numerics here."""
 from __future__ import annotations
 
 import os
@@ -217,6 +217,99 @@ def check(case, method, overrides):
 def _list_times(times) -> str:
     shown = [f"{t:g}" for t in times]
     return ", ".join(shown if len(shown) <= 8 else shown[:4] + ["..."] + shown[-3:])
+
+
+@main.command()
+@click.argument("sweep_file", metavar="SWEEP")
+@click.option("--vary", multiple=True, metavar="KEY=V1,V2,...",
+              help="Vary a case key over values (e.g. --vary particles.spacing=4,2,1). Repeatable: "
+                   "the runs are the cartesian product.")
+@_method_option
+@_set_option
+@click.option("--reference", default=None, metavar="NAME",
+              help="stoker | ritter | bump | lake_at_rest | radial | file:RUN_DIR | finest "
+                   "(default: the sweep file's, else the case's).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Sweep folder (default runs/<sweep name>/); one sub-folder per run.")
+@click.option("--workers", type=click.IntRange(1, 4096), default=None,
+              help="Parallel runs (default: the cores).")
+@click.option("--threads", type=click.IntRange(1, 1024), default=None,
+              help="Numba threads per run (default 1 with several workers, else all cores).")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Send the runs to this Dask distributed scheduler (pip install 'shallowsim[cluster]').")
+@click.option("--dask-cluster", is_flag=True,
+              help="Use Dask: the configured scheduler (DASK_SCHEDULER_ADDRESS), else a local cluster.")
+@click.option("--resume", is_flag=True, help="Skip runs whose folder holds a completed summary.json.")
+@click.option("--quiet", is_flag=True, help="No per-run progress lines.")
+def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, threads, scheduler, dask_cluster,
+          resume, quiet):
+    """Run a convergence sweep: SWEEP is a sweep file, or a case with --vary; writes sweep.csv / sweep.json."""
+    from . import sweep as sweeps
+    try:
+        spec = sweeps.load_sweep(sweep_file, vary, overrides, method, reference, out_dir, workers)
+        points = sweeps.expand(spec)
+    except CaseError as err:
+        _bad_input(err)
+    except KeyboardInterrupt:
+        _interrupted("before the sweep started")
+    n_workers = workers or spec.workers or os.cpu_count() or 1
+    if not quiet:
+        where = f"Dask scheduler {scheduler}" if scheduler else "Dask" if dask_cluster else \
+            f"{min(n_workers, len(points))} worker process{'es' if min(n_workers, len(points)) > 1 else ''}"
+        click.echo(f"sweep {spec.name}: {len(points)} runs of {spec.case_path.name} on {where} -> {spec.out_dir}/",
+                   err=True)
+
+    def on_row(row, done, total):
+        if not quiet:
+            wall = f" in {row['wall_seconds']:.1f} s" if row.get("wall_seconds") else ""
+            click.echo(f"[{done}/{total}] {row['run']}: {row['status']}{wall}", err=True)
+
+    try:
+        result = sweeps.run_sweep(spec, workers=n_workers, threads=threads, scheduler=scheduler,
+                                  dask_cluster=dask_cluster, resume=resume, on_row=on_row, points=points)
+    except sweeps.SweepInterrupted as stop:
+        click.echo(sweeps.format_table(stop.result))
+        _interrupted(f"(finished runs are in {stop.result.csv_path}; rerun with --resume)")
+    except CaseError as err:
+        _bad_input(err)
+    except OSError as err:
+        click.echo(f"error: writing the sweep in {spec.out_dir}/ failed: {err.strerror or err}", err=True)
+        sys.exit(EXIT_FAILED)
+    for message in result.messages:
+        click.echo(message, err=True)
+    click.echo(sweeps.format_table(result))
+    click.echo(f"\n{result.csv_path}, {result.json_path}", err=True)
+    failed = [r["run"] for r in result.rows if r["status"] != "completed"]
+    if failed:
+        click.echo(f"error: {len(failed)} of {len(result.rows)} runs did not complete: {', '.join(failed)}", err=True)
+        sys.exit(EXIT_FAILED)
+    sys.exit(EXIT_OK)
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder for the PNGs (default: RUN_DIR).")
+@click.option("--times", default=None, metavar="T1,T2,...",
+              help="Output times of the depth profiles (nearest written; default: four across the run).")
+@click.option("--case", "case_arg", default=None,
+              help="The run's case, for its reference (default: RUN_DIR/case.yaml, else the bundled case).")
+@click.option("--size", default="1200x700", metavar="WxH", help="Image size in pixels.")
+def plot(run_dir, out_dir, times, case_arg, size):
+    """Write PNGs of a run (depth profiles against the reference, plan view) or a sweep (convergence)."""
+    from . import plot as plots
+    try:
+        width, height = plots.parse_size(size)
+        wanted = plots.parse_times(times) if times else None
+        case_path = resolve_case(case_arg) if case_arg else None
+        written = plots.plot(Path(run_dir), Path(out_dir) if out_dir else None, wanted, case_path,
+                             (width, height))
+    except CaseError as err:
+        _bad_input(err)
+    except KeyboardInterrupt:
+        _interrupted("while plotting")
+    for path in written:
+        click.echo(str(path))
 
 
 @main.command(name="cases")

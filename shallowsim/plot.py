@@ -1,0 +1,374 @@
+"""PNG pictures of runs and sweeps, rendered off-screen with pyvista (no display needed).
+
+* `profile.png`: depth along the comparison axis at a few output times against the reference
+  (the free surface against the level for a lake at rest); 2D runs are sampled on the axis by
+  linear interpolation between the particles;
+* `plan.png` (2D): a plan view of the depth at the last of those times with velocity arrows;
+  NVM runs show their Voronoi cells, SPH runs the particles' Delaunay triangulation. Long, thin
+  domains are drawn with the y axis stretched (said in the title);
+* for a sweep folder, `convergence.png` (log-log error against spacing, fitted order in the
+  legend) and `profiles.png` (every run's final depth on the axis against the reference).
+
+Line plots are pyvista `Chart2D`s; matplotlib is not needed.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .case import CaseError, load_yaml, parse_case
+from .results import ResultsError, find_series, interpolator, read_snapshot, read_summary, series_times
+
+COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+          "#7f7f7f", "#bcbd22"]
+MAX_ASPECT = 2.5          # plan views of longer domains stretch y
+
+
+class PlotError(CaseError):
+    """Bad input to `shallowsim plot` (one line)."""
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise PlotError(f"--size {text}: expected WIDTHxHEIGHT in pixels, e.g. 1200x700") from None
+    if not (100 <= w <= 8000 and 100 <= h <= 8000):
+        raise PlotError(f"--size {text}: width and height must lie in 100..8000 pixels")
+    return w, h
+
+
+def parse_times(text: str) -> list[float]:
+    try:
+        times = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise PlotError(f"--times {text}: expected comma-separated times in seconds, e.g. 10,20,30") from None
+    if not times:
+        raise PlotError(f"--times {text}: no time given")
+    return times
+
+
+def _pyvista():
+    import pyvista as pv
+    pv.OFF_SCREEN = True
+    try:   # VTK warns on stderr when there is no X display before it falls back to off-screen rendering
+        from vtkmodules.vtkCommonCore import vtkLogger
+        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+    except ImportError:  # pragma: no cover
+        pass
+    return pv
+
+
+def _save_chart(chart, path: Path, size) -> Path:
+    pv = _pyvista()
+    plotter = pv.Plotter(off_screen=True, window_size=list(size))
+    plotter.background_color = "white"
+    plotter.add_chart(chart)
+    plotter.screenshot(str(path))
+    plotter.close()
+    return path
+
+
+def plot(path: Path, out_dir: Path | None = None, times=None, case_path: Path | None = None,
+         size=(1200, 700)) -> list[Path]:
+    """The pictures of a run folder or a sweep folder; returns the PNG paths written."""
+    path = Path(path)
+    if (path / "sweep.json").exists():
+        return plot_sweep(path, out_dir, size)
+    if not (path / "summary.json").exists():
+        raise PlotError(f"{path}: neither a run folder (summary.json) nor a sweep folder (sweep.json)")
+    return plot_run(path, out_dir, times, case_path, size)
+
+
+# --------------------------------------------------------------------------- a run
+def load_run_case(run_dir: Path, summary: dict | None = None, case_path: Path | None = None):
+    """The run's case for its reference: case.yaml in the folder, else `case_path`, else the bundled case."""
+    run_dir = Path(run_dir)
+    try:
+        if case_path is not None:
+            return parse_case(load_yaml(case_path), Path(case_path))
+        local = run_dir / "case.yaml"
+        if local.exists():
+            source = None
+            for line in local.read_text().splitlines()[:5]:
+                if line.startswith("# source:"):
+                    source = Path(line.split(":", 1)[1].strip())
+            return parse_case(load_yaml(local), source or local)
+        name = (summary or {}).get("case")
+        if name:
+            from .cli import cases_dir
+            bundled = cases_dir() / f"{name}.yaml"
+            if bundled.exists():
+                return parse_case(load_yaml(bundled), bundled)
+    except CaseError:
+        return None
+    return None
+
+
+def _pick_times(available: list[float], wanted) -> list[float]:
+    if wanted:
+        picked = [min(available, key=lambda t: abs(t - w)) for w in wanted]
+    else:
+        later = [t for t in available if t > 0] or available
+        idx = np.unique(np.round(np.linspace(0, len(later) - 1, min(4, len(later)))).astype(int))
+        picked = [later[i] for i in idx]
+    return sorted(set(picked))
+
+
+def _axis(case, snapshot, n: int = 1500):
+    if case is not None:
+        from .analysis import axis_line
+        return axis_line(case, n)
+    lo, hi = snapshot.position.min(axis=0), snapshot.position.max(axis=0)
+    x = np.linspace(lo[0], hi[0], n)
+    return x, np.column_stack([x, np.full(n, 0.5 * (lo[1] + hi[1]))])
+
+
+def _profile(snapshot, points, field: str):
+    """(x, values) of a field on the axis: the particles themselves in 1D, interpolated in 2D."""
+    if np.ptp(snapshot.position[:, 1]) == 0.0:
+        order = np.argsort(snapshot.position[:, 0])
+        return snapshot.position[order, 0], np.asarray(snapshot.fields[field])[order]
+    return points[:, 0], interpolator(snapshot, field)(points)
+
+
+def plot_run(run_dir: Path, out_dir: Path | None = None, times=None, case_path: Path | None = None,
+             size=(1200, 700)) -> list[Path]:
+    run_dir = Path(run_dir)
+    out_dir = Path(out_dir) if out_dir else run_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = read_summary(run_dir)
+    pvd = find_series(run_dir, summary.get("case"))
+    available = [t for t, _ in series_times(pvd)]
+    chosen = _pick_times(available, times)
+    case = load_run_case(run_dir, summary, case_path)
+    written = [profile_chart(run_dir, case, summary, chosen, out_dir / "profile.png", size)]
+    last = read_snapshot(pvd, chosen[-1])
+    if np.ptp(last.position[:, 1]) > 0:
+        written.append(plan_view(run_dir, summary, last, out_dir / "plan.png", size, case))
+    return written
+
+
+def profile_chart(run_dir, case, summary, times, path: Path, size) -> Path:
+    pv = _pyvista()
+    from .analysis import reference_depth
+    lake = case is not None and case.reference is not None and case.reference.kind == "lake_at_rest"
+    field = "free_surface" if lake else "depth"
+    label = "free surface (m)" if lake else "depth (m)"
+    chart = pv.Chart2D(x_label="x (m)", y_label=label)
+    pvd = find_series(run_dir, summary.get("case"))
+    for k, t in enumerate(times):
+        snap = read_snapshot(pvd, t)
+        x_axis, points = _axis(case, snap)
+        x, h = _profile(snap, points, field)
+        color = COLORS[k % len(COLORS)]
+        chart.line(x, h, color=color, width=2.5, label=f"{summary.get('method', '').upper()} t = {snap.time:g} s")
+        ref = reference_depth(case, snap.time, points) if case is not None else None
+        steady = case is not None and case.reference is not None and case.reference.kind in ("lake_at_rest", "bump")
+        if steady and k < len(times) - 1:
+            ref = None                               # a steady reference is drawn once
+        if ref is not None:
+            if lake:
+                ref = ref + case.bed(points)
+            label = "level" if lake else "bump (steady)" if steady else f"{case.reference.kind} t = {snap.time:g} s"
+            chart.line(x_axis, ref, color="black" if steady else color, width=1.5, style="--", label=label)
+        if lake and k == len(times) - 1:
+            chart.line(x_axis, case.bed(points), color="#555555", width=1.5, label="bed")
+    title = f"{summary.get('case', '')}: {summary.get('method', '').upper()}, {summary.get('particles')} particles"
+    if case is not None and case.dim == 2:
+        title += f", along y = {points[0, 1]:g} m"
+    chart.title = title
+    chart.legend_visible = True
+    return _save_chart(chart, path, size)
+
+
+def _stretch(extent) -> float:
+    ratio = extent[0] / max(extent[1], 1e-300)
+    return ratio / MAX_ASPECT if ratio > MAX_ASPECT else 1.0
+
+
+def plan_view(run_dir, summary, snap, path: Path, size, case=None) -> Path:
+    pv = _pyvista()
+    from scipy.spatial import cKDTree
+    pos = snap.position
+    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    stretch = _stretch(hi - lo)
+    cells_pvd = Path(run_dir) / f"{summary.get('case')}_cells.pvd"
+    mesh = None
+    if cells_pvd.exists():
+        try:
+            steps = series_times(cells_pvd)
+            _, vtu = min(steps, key=lambda s: abs(s[0] - snap.time))
+            mesh = pv.read(str(vtu))
+            if "depth" not in mesh.cell_data:
+                mesh = None
+        except (ResultsError, OSError, ValueError):
+            mesh = None
+    if mesh is None:
+        spacing = float(np.median(cKDTree(pos).query(pos, k=2)[0][:, 1]))
+        cloud = pv.PolyData(np.column_stack([pos, np.zeros(len(pos))]))
+        cloud.point_data["depth"] = snap.depth
+        mesh = cloud.delaunay_2d(alpha=6.0 * spacing)
+        if case is not None and mesh.n_cells:     # no triangles across re-entrant corners
+            keep = np.nonzero(case.domain.contains(np.asarray(mesh.cell_centers().points)[:, :2]))[0]
+            mesh = mesh.extract_cells(keep)
+    mesh.points[:, 1] = mesh.points[:, 1] * stretch
+
+    plotter = pv.Plotter(off_screen=True, window_size=list(size))
+    plotter.background_color = "white"
+    plotter.add_mesh(mesh, scalars="depth", cmap="viridis", show_edges=False, lighting=False,
+                     scalar_bar_args={"title": "depth (m)", "vertical": False, "position_x": 0.25,
+                                      "position_y": 0.03, "width": 0.5, "height": 0.07, "color": "black",
+                                      "fmt": "%.3g"})
+    arrows = _arrows(pos, snap.fields["velocity"][:, :2], stretch, hi - lo)
+    if arrows is not None:
+        plotter.add_mesh(arrows, color="#e8413c", lighting=False)
+    title = (f"{summary.get('case', '')}: {summary.get('method', '').upper()}, t = {snap.time:g} s, "
+             f"{len(pos)} particles" + (f"  (y stretched x{stretch:.3g})" if stretch > 1 else ""))
+    plotter.add_text(title, position="upper_left", font_size=11, color="black")
+    plotter.view_xy()
+    plotter.reset_camera()
+    camera = plotter.camera
+    camera.tight(padding=0.2, adjust_render_window=False, view="xy")
+    # room for the colour bar below the domain: move the view down by 4.5 % of its height
+    shift = 0.09 * camera.parallel_scale
+    fx, fy, fz = camera.focal_point
+    px, py, pz = camera.position
+    camera.focal_point = (fx, fy - shift, fz)
+    camera.position = (px, py - shift, pz)
+    plotter.screenshot(str(path))
+    plotter.close()
+    return path
+
+
+def _arrows(pos, velocity, stretch: float, extent):
+    """One arrow per cell of a coarse grid (the particle nearest its centre), length ~ speed."""
+    pv = _pyvista()
+    speed = np.linalg.norm(velocity, axis=1)
+    vmax = float(np.max(speed)) if len(speed) else 0.0
+    if not vmax > 0:
+        return None
+    shown = np.array([extent[0], extent[1] * stretch])
+    cell = max(shown) / 30.0
+    lo = pos.min(axis=0)
+    disp = (pos - lo) * np.array([1.0, stretch])
+    key = np.floor(disp / cell).astype(np.int64)
+    centre = (key + 0.5) * cell
+    dist = np.linalg.norm(disp - centre, axis=1)
+    order = np.lexsort((dist, key[:, 1], key[:, 0]))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = np.any(key[order][1:] != key[order][:-1], axis=1)
+    pick = order[first]
+    pick = pick[speed[pick] > 0.02 * vmax]
+    if len(pick) == 0:
+        return None
+    points = np.column_stack([disp[pick] + lo * np.array([1.0, stretch]), np.full(len(pick), 0.01)])
+    vec = np.zeros((len(pick), 3))
+    vec[:, :2] = velocity[pick]
+    cloud = pv.PolyData(points)
+    cloud.point_data["v"] = vec
+    return cloud.glyph(orient="v", scale="v", factor=0.9 * cell / vmax, geom=pv.Arrow(tip_length=0.3,
+                                                                                       shaft_radius=0.04,
+                                                                                       tip_radius=0.12))
+
+
+# --------------------------------------------------------------------------- a sweep
+def plot_sweep(sweep_dir: Path, out_dir: Path | None = None, size=(1200, 700)) -> list[Path]:
+    sweep_dir = Path(sweep_dir)
+    out_dir = Path(out_dir) if out_dir else sweep_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        data = json.loads((sweep_dir / "sweep.json").read_text())
+    except (OSError, ValueError) as err:
+        raise PlotError(f"{sweep_dir / 'sweep.json'}: cannot read ({err})") from None
+    written = []
+    conv = convergence_chart(data, out_dir / "convergence.png", size)
+    if conv is not None:
+        written.append(conv)
+    prof = sweep_profiles(data, sweep_dir, out_dir / "profiles.png", size)
+    if prof is not None:
+        written.append(prof)
+    return written
+
+
+def convergence_chart(data: dict, path: Path, size) -> Path | None:
+    pv = _pyvista()
+    from .sweep import NORMS, RESOLUTION_KEYS, format_value
+    keys = list(data["sweep"]["vary"])
+    group_keys = [k for k in keys if k not in RESOLUTION_KEYS]
+    chart = pv.Chart2D(x_label="particle spacing (m)", y_label="depth error (m); E1 (-)")
+    styles = ["-", "--", ":", "-."]
+    drawn = 0
+    for gi, order in enumerate(data["orders"]):
+        group = order["group"]
+        members = [r for r in data["rows"] if r["status"] == "completed" and not r.get("is_reference")
+                   and all(format_value(r.get(k)) == format_value(group.get(k)) for k in group_keys)]
+        tag = ", ".join(f"{k}={format_value(group[k])}" for k in group_keys)
+        for ni, norm in enumerate(NORMS):
+            pts = np.array([(r["spacing"], r[norm]) for r in members
+                            if r.get(norm) is not None and r[norm] > 0 and r.get("spacing")], dtype=float)
+            if len(pts) == 0:
+                continue
+            color = COLORS[ni % len(COLORS)]
+            chart.scatter(pts[:, 0], pts[:, 1], color=color, size=10, style="o")
+            if order.get(norm) is not None and len(np.unique(pts[:, 0])) >= 2:
+                slope, intercept = np.polyfit(np.log(pts[:, 0]), np.log(pts[:, 1]), 1)
+                hs = np.geomspace(pts[:, 0].min(), pts[:, 0].max(), 50)
+                chart.line(hs, np.exp(intercept) * hs ** slope, color=color, width=2,
+                           style=styles[gi % len(styles)],
+                           label=f"{norm}{' (' + tag + ')' if tag else ''}: order {slope:.2f}")
+            drawn += 1
+    if not drawn:
+        return None
+    chart.x_axis.log_scale = True
+    chart.y_axis.log_scale = True
+    chart.title = f"{data['sweep']['name']}: convergence against {_reference_name(data)}"
+    chart.legend_visible = True
+    return _save_chart(chart, path, size)
+
+
+def _reference_name(data: dict) -> str:
+    ref = data["sweep"].get("reference")
+    if isinstance(ref, dict):
+        return ref.get("type", "reference")
+    if ref:
+        return str(ref) if not str(ref).startswith("file:") else "another run"
+    kinds = {r.get("reference") for r in data["rows"] if r.get("reference")}
+    return ", ".join(sorted(str(k) for k in kinds)) or "no reference"
+
+
+def sweep_profiles(data: dict, sweep_dir: Path, path: Path, size) -> Path | None:
+    pv = _pyvista()
+    from .analysis import reference_depth
+    rows = [r for r in data["rows"] if r["status"] == "completed"]
+    if not rows:
+        return None
+    rows.sort(key=lambda r: -(r.get("spacing") or 0.0))
+    chart = pv.Chart2D(x_label="x (m)", y_label="depth (m)")
+    case = None
+    snap = None
+    for k, row in enumerate(rows[:len(COLORS)]):
+        folder = Path(row.get("folder") or sweep_dir / row["run"])
+        if not folder.exists():
+            folder = sweep_dir / row["run"]
+        try:
+            snap = read_snapshot(folder)
+        except ResultsError:
+            continue
+        case = case or load_run_case(folder)
+        _, points = _axis(case, snap)
+        x, h = _profile(snap, points, "depth")
+        chart.line(x, h, color=COLORS[k], width=2, label=row["run"])
+    if snap is None:
+        return None
+    if case is not None:
+        x_axis, points = _axis(case, snap)
+        ref = reference_depth(case, snap.time, points)
+        if ref is not None:
+            chart.line(x_axis, ref, color="black", width=1.5, style="--", label=f"{case.reference.kind}")
+    chart.title = f"{data['sweep']['name']}: depth at t = {snap.time:g} s"
+    chart.legend_visible = True
+    return _save_chart(chart, path, size)
+
