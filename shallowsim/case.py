@@ -17,6 +17,7 @@ import numpy as np
 import yaml
 
 from . import fields
+from .boundaries import OpenEdge
 from .geometry import Domain, self_intersection, signed_area
 from .nvm.parameters import SOURCE_PRESET as NVM_SOURCE_PRESET
 from .nvm.parameters import NVMParameters
@@ -76,7 +77,7 @@ class ParticleSpec:
 
 @dataclass
 class ReferenceSpec:
-    kind: str                   # stoker | ritter | lake_at_rest
+    kind: str                   # stoker | ritter | lake_at_rest | radial | bump
     params: dict = field(default_factory=dict)
 
 
@@ -290,25 +291,33 @@ def _parse_domain(d: dict) -> Domain:
         y0, y1 = _vector(r["y"], "domain.rectangle.y", 2)
         if not (x1 > x0 and y1 > y0):
             _fail("domain.rectangle", "needs x = [min, max] and y = [min, max] with max > min")
-        domain = Domain(2, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+        vertices = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     else:
-        domain = Domain(2, _polygon(dom["polygon"], "domain.polygon"))
-    if "boundaries" in dom:
-        nedges = 2 if domain.dim == 1 else len(domain.vertices)
-        kinds = _parse_boundaries(dom["boundaries"], nedges, domain, kind)
-        domain.edge_kinds = kinds
-    return domain
+        vertices = _polygon(dom["polygon"], "domain.polygon")
+    if kind == "interval":
+        nedges = 2
+    else:
+        nedges = len(vertices)
+    kinds, open_edges = (_parse_boundaries(dom["boundaries"], nedges) if "boundaries" in dom
+                         else (["wall"] * nedges, []))
+    if kind == "interval":
+        domain.edge_kinds, domain.open_edges = kinds, open_edges
+        return domain
+    # edges are numbered as the user wrote the vertices; Domain renumbers them if it reorients
+    return Domain(2, vertices, kinds, open_edges)
 
 
-def _parse_boundaries(value, nedges: int, domain: Domain, kind: str):
-    """Edge kinds in the order the user wrote the vertices (edge k joins vertex k and k+1)."""
+def _parse_boundaries(value, nedges: int):
+    """Edge kinds in the order the user wrote the vertices (edge k joins vertex k and k+1;
+    in 1D edge 0 is the start of the interval, edge 1 its end), and the open edges' settings."""
     if not isinstance(value, list):
         _fail("domain.boundaries", f"must be a list of {{edges: [...], kind: ...}}, got {_kind(value)}")
     kinds = ["wall"] * nedges
+    open_edges = []
     for k, item in enumerate(value):
         path = f"domain.boundaries[{k}]"
         item = _mapping(item, path)
-        _check_keys(item, path, ("edges", "kind"))
+        _check_keys(item, path, ("edges", "kind", "discharge", "hydrograph", "depth"))
         if "edges" not in item:
             _fail(f"{path}.edges", "is required (list of edge numbers)")
         edges = item["edges"] if isinstance(item["edges"], list) else [item["edges"]]
@@ -316,12 +325,47 @@ def _parse_boundaries(value, nedges: int, domain: Domain, kind: str):
             if isinstance(e, bool) or not isinstance(e, int) or not 0 <= e < nedges:
                 _fail(f"{path}.edges", f"edge numbers must be whole numbers 0..{nedges - 1}, got {_kind(e)}")
         edge_kind = _choice(item, "kind", path, ("wall", "inflow", "outflow"), required=True)
-        if edge_kind != "wall":
-            _fail(f"{path}.kind", f"'{edge_kind}' edges are not available yet (open boundaries are "
-                  "planned); use wall")
+        settings = _open_edge_settings(item, path, edge_kind)
         for e in edges:
+            if kinds[e] != "wall" or any(o.index == e for o in open_edges):
+                _fail(f"{path}.edges", f"edge {e} is given twice")
             kinds[e] = edge_kind
-    return kinds
+            if edge_kind != "wall":
+                open_edges.append(OpenEdge(e, edge_kind, **settings))
+    return kinds, open_edges
+
+
+def _open_edge_settings(item: dict, path: str, edge_kind: str) -> dict:
+    if edge_kind == "wall":
+        for key in ("discharge", "hydrograph", "depth"):
+            if key in item:
+                _fail(f"{path}.{key}", "is for inflow or outflow edges, not walls")
+        return {}
+    if edge_kind == "inflow":
+        if ("discharge" in item) == ("hydrograph" in item):
+            _fail(path, "an inflow edge needs exactly one of discharge (m^2/s per unit width) or "
+                  "hydrograph ([[t, q], ...])")
+        hydrograph = None
+        if "hydrograph" in item:
+            table = item["hydrograph"]
+            if (not isinstance(table, list) or len(table) < 2
+                    or not all(isinstance(row, list) and len(row) == 2 for row in table)):
+                _fail(f"{path}.hydrograph", "must be a list of at least two [t, q] pairs")
+            hydrograph = np.array([_vector(row, f"{path}.hydrograph", 2) for row in table])
+            if np.any(np.diff(hydrograph[:, 0]) <= 0):
+                _fail(f"{path}.hydrograph", "times must increase")
+            if np.any(hydrograph[:, 1] < 0):
+                _fail(f"{path}.hydrograph", f"discharges must be >= 0, got {hydrograph[:, 1].min():g}")
+        discharge = _number(item, "discharge", path, None, minimum=0)
+        depth = _number(item, "depth", path, None, exclusive_minimum=0)
+        return {"discharge": discharge, "hydrograph": hydrograph, "depth": depth}
+    for key in ("discharge", "hydrograph"):
+        if key in item:
+            _fail(f"{path}.{key}", "is for inflow edges; an outflow edge takes depth (a number or free)")
+    depth = item.get("depth", "free")
+    if depth == "free":
+        return {"depth": None}
+    return {"depth": _number(item, "depth", path, None, exclusive_minimum=0)}
 
 
 def _parse_particles(d: dict, domain: Domain, method: str) -> ParticleSpec:
@@ -502,6 +546,7 @@ def _parse_sph(d: dict) -> SPHParameters:
     spec.eps = _number(s, "eps", "sph", spec.eps, exclusive_minimum=0, maximum=1.0)
     spec.momentum = _choice(s, "momentum", "sph", ("auto", "conservative", "balanced", "source"), spec.momentum)
     spec.initial_mass = _choice(s, "initial_mass", "sph", ("area", "fit"), spec.initial_mass)
+    spec.moment_correction = _boolean(s, "moment_correction", "sph", spec.moment_correction)
     if spec.kernel == "gaussian_truncated" and spec.smoothing_length == "variable":
         _fail("sph.kernel", "gaussian_truncated jumps at its cut-off, so l cannot follow the depth; "
               "use it with smoothing_length: fixed (or use gaussian)")
@@ -545,8 +590,9 @@ def _parse_reference(d: dict, initial: fields.InitialState, dim: int) -> Referen
     if isinstance(r, str):
         r = {"type": r}
     r = _mapping(r, "reference")
-    _check_keys(r, "reference", ("type", "axis_y", "position", "upstream", "downstream", "level"))
-    kind = _choice(r, "type", "reference", ("stoker", "ritter", "lake_at_rest"), required=True)
+    _check_keys(r, "reference", ("type", "axis_y", "position", "upstream", "downstream", "level",
+                                 "center", "radius", "inside", "outside", "r_max", "cells", "discharge", "flow"))
+    kind = _choice(r, "type", "reference", REFERENCE_KINDS, required=True)
     params: dict[str, Any] = {}
     if kind in ("stoker", "ritter"):
         dam = initial.depth
@@ -570,7 +616,46 @@ def _parse_reference(d: dict, initial: fields.InitialState, dim: int) -> Referen
         surface = initial.free_surface
         default = surface.value if isinstance(surface, fields.Constant) else None
         params["level"] = _number(r, "level", "reference", default, required=True)
+    if kind == "radial":
+        params.update(_parse_radial_reference(r, initial, dim))
+    if kind == "bump":
+        params.update(_parse_bump_reference(r))
     return ReferenceSpec(kind, params)
+
+
+REFERENCE_KINDS = ("stoker", "ritter", "lake_at_rest", "radial", "bump")
+
+
+def _parse_radial_reference(r: dict, initial: fields.InitialState, dim: int) -> dict:
+    """The cylindrical dam break's column, from initial.depth (type column) unless given here."""
+    if dim != 2:
+        _fail("reference", "radial compares along rays from the column's centre: it needs a 2D domain")
+    col = initial.depth if isinstance(initial.depth, fields.Column) else None
+    if col is None and not all(k in r for k in ("center", "radius", "inside", "outside")):
+        _fail("reference", "radial needs initial.depth of type column (or center/radius/inside/outside here)")
+    center = _vector(r["center"], "reference.center", 2) if "center" in r else np.asarray(col.center, dtype=float)
+    out = {"center": [float(v) for v in center],
+           "radius": _number(r, "radius", "reference", getattr(col, "radius", None), exclusive_minimum=0,
+                             required=True),
+           "inside": _number(r, "inside", "reference", getattr(col, "inside", None), exclusive_minimum=0,
+                             required=True),
+           "outside": _number(r, "outside", "reference", getattr(col, "outside", None), exclusive_minimum=0,
+                              required=True),
+           "r_max": _number(r, "r_max", "reference", None, exclusive_minimum=0),   # default: farthest corner
+           "cells": _number(r, "cells", "reference", 4000, minimum=100, maximum=1_000_000, integer=True)}
+    return out
+
+
+def _parse_bump_reference(r: dict) -> dict:
+    """Steady flow over the bump: a named flow of SPEC §5, or discharge (+ outflow depth) given here."""
+    from .reference import BUMP_FLOWS
+    flow = _choice(r, "flow", "reference", tuple(BUMP_FLOWS), None)
+    base = dict(BUMP_FLOWS[flow]) if flow else {}
+    if flow is None and "discharge" not in r:
+        _fail("reference.discharge", f"is required for bump (or reference.flow: {' | '.join(BUMP_FLOWS)})")
+    return {"flow": flow,
+            "discharge": _number(r, "discharge", "reference", base.get("discharge"), exclusive_minimum=0),
+            "downstream": _number(r, "downstream", "reference", base.get("downstream"), exclusive_minimum=0)}
 
 
 # --------------------------------------------------------------------------- entry points

@@ -2,8 +2,8 @@
 
 A 1D domain is an interval [a, b] with a wall at each end; a 2D domain is a simple
 polygon stored counter-clockwise, edge k running from vertex k to vertex k + 1.
-Each edge has a kind; walls are the only kind the solvers handle so far, the
-other kinds are reserved for open boundaries.
+Each edge has a kind: wall, or inflow / outflow (open edges, whose settings are in
+`Domain.open_edges`; the particle buffers beyond them live in `boundaries.py`).
 """
 from __future__ import annotations
 
@@ -157,12 +157,17 @@ class Domain:
     dim: int
     vertices: np.ndarray                  # (M, 2); for dim 1 the two end points (a, 0), (b, 0)
     edge_kinds: list[str] = field(default_factory=list)
+    open_edges: list = field(default_factory=list)   # boundaries.OpenEdge of the inflow/outflow edges
 
     def __post_init__(self):
         self.vertices = np.asarray(self.vertices, dtype=float)
         if self.dim == 2 and signed_area(self.vertices) < 0:
+            # reversed vertices: the edge from v[k] to v[k+1] becomes edge M-2-k (mod M)
+            m = len(self.vertices)
             self.vertices = self.vertices[::-1].copy()
             self.edge_kinds = self.edge_kinds[::-1][1:] + self.edge_kinds[::-1][:1] if self.edge_kinds else []
+            for edge in self.open_edges:
+                edge.index = (m - 2 - edge.index) % m
         if not self.edge_kinds:
             self.edge_kinds = ["wall"] * (2 if self.dim == 1 else len(self.vertices))
 
@@ -302,7 +307,8 @@ class Domain:
         """
         if self.dim == 1:
             a, b = self.vertices[0, 0], self.vertices[1, 0]
-            lo, hi = position[:, 0] < a, position[:, 0] > b
+            lo = (position[:, 0] < a) & (self.edge_kinds[0] == "wall")
+            hi = (position[:, 0] > b) & (self.edge_kinds[1] == "wall")
             position[lo, 0] = 2 * a - position[lo, 0]
             position[hi, 0] = 2 * b - position[hi, 0]
             velocity[lo, 0] = np.abs(velocity[lo, 0])
@@ -312,6 +318,7 @@ class Domain:
         if len(outside) == 0:
             return 0
         edges = self.edges()
+        moved = 0
         for i in outside:
             p = position[i].copy()
             v = velocity[i].copy()
@@ -320,15 +327,17 @@ class Domain:
                     break
                 d = [_point_segment_distance(p, p0, p1) for p0, p1, _ in edges]
                 crossed = [k for k in np.argsort(d) if (p - edges[k][0]) @ edges[k][2] < 0]
-                if not crossed:
-                    break
+                if not crossed or self.edge_kinds[crossed[0]] != "wall":
+                    break   # nothing crossed, or out through an open edge: the method's buffers take it
                 p0, _, n = edges[crossed[0]]
                 dist = (p - p0) @ n
                 p = p - 2.0 * dist * n
                 vn = v @ n
                 if vn < 0:
                     v = v - 2.0 * vn * n
-            if not self.contains(p[None, :])[0]:  # still out: onto the nearest boundary point
+            if not self.contains(p[None, :])[0] and self.edge_kinds[int(np.argmin(
+                    [_point_segment_distance(p, p0, p1) for p0, p1, _ in edges]))] == "wall":
+                # still out beyond a wall (a re-entrant corner): onto the nearest boundary point
                 d = [_point_segment_distance(p, p0, p1) for p0, p1, _ in edges]
                 p0, p1, n = edges[int(np.argmin(d))]
                 ab = p1 - p0
@@ -336,9 +345,10 @@ class Domain:
                 vn = v @ n
                 if vn < 0:
                     v = v - vn * n
+            moved += int(np.any(p != position[i]))
             position[i] = p
             velocity[i] = v
-        return len(outside)
+        return moved
 
 
 def _near_segment(position, p0, p1, n, radius):

@@ -63,7 +63,14 @@ def make_integrator(spec):
 
 
 def apply_friction(state, dt: float, manning: float, g: float) -> None:
-    """Manning friction, implicit in time (SPEC §1): u <- u / (1 + dt g n^2 |u| / h^(4/3))."""
+    """Manning friction, implicit in time (SPEC §1): u <- u / (1 + dt g n^2 |u| / h^(4/3)).
+
+    This is the exact solution of du/dt = -g n^2 |u| u / h^(4/3) over dt with h frozen (1/|u|
+    grows by dt g n^2 / h^(4/3); the direction is kept), so it is unconditionally stable and
+    never reverses the flow. The loop applies it Strang-split, half a step on either side of
+    the integrator step: second order in the coupling with the other terms (once per step
+    after it, Lie splitting, the positions were first order).
+    """
     if manning <= 0:
         return
     speed = np.linalg.norm(state.velocity, axis=1)
@@ -145,8 +152,9 @@ def run_loop(state, method, time_spec, *, g: float, manning: float,
             hit = state.time + dt * (1.0 + 1e-9) >= target
             if hit:
                 dt = target - state.time
+            apply_friction(state, 0.5 * dt, manning, g)    # Strang splitting: half ...
             acc = integrator.step(state, acc, dt, method)
-            apply_friction(state, dt, manning, g)
+            apply_friction(state, 0.5 * dt, manning, g)    # ... and half, at the new depths
             state.step += 1
             state.time = float(target) if hit else state.time + dt
             particle_steps += state.n

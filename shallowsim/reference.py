@@ -89,6 +89,15 @@ def lake_at_rest(points, bed, level: float):
     return np.maximum(level - z, 0.0), np.zeros((len(points), 2))
 
 
+def normal_depth(q: float, n: float, slope: float) -> float:
+    """Manning's normal depth of a wide channel: uniform flow of unit discharge q (m²/s) down a bed of
+    slope S0 with Manning n, where friction balances gravity, g S0 = g n² u² / h^(4/3) with u = q / h:
+    h_n = (n q / sqrt(S0))^(3/5)."""
+    if not (q >= 0 and n > 0 and slope > 0):
+        raise ValueError(f"need q >= 0, n > 0 and slope > 0, got q = {q}, n = {n}, slope = {slope}")
+    return (n * q / math.sqrt(slope)) ** 0.6
+
+
 # --------------------------------------------------------------------------- radial dam break
 @dataclass(frozen=True)
 class RadialSolution:
@@ -180,3 +189,156 @@ def _radial_stage(h, q, r, faces, dr, dt, g):
         # pressure at the faces times the face "length" r, plus the hoop source g h^2/2 dr
         qn[i] = q[i] - dt / area * (faces[i + 1] * fq[i + 1] - faces[i] * fq[i]) + dt * 0.5 * g * h[i] * h[i] / r[i]
     return hn, qn
+
+
+def radial_dambreak_cached(t: float, radius: float, h_inside: float, h_outside: float, r_max: float,
+                           cells: int = 4000, g: float = 9.81, cache_dir=None) -> RadialSolution:
+    """`radial_dambreak`, computed once per parameter set: kept in memory and in an .npz file.
+
+    The file goes to `cache_dir`, else $SHALLOWSIM_CACHE, else ~/.cache/shallowsim; a sweep points
+    all its workers at one folder so the solution is computed a single time. A cache that cannot be
+    written is skipped silently (the solution is then only kept in memory).
+    """
+    import hashlib
+    import os
+    from pathlib import Path
+
+    params = (float(t), float(radius), float(h_inside), float(h_outside), float(r_max), int(cells), float(g))
+    key = "radial_" + hashlib.sha1(repr(tuple(f"{p:.12g}" for p in params)).encode()).hexdigest()[:16]
+    if key in _RADIAL_MEMORY:
+        return _RADIAL_MEMORY[key]
+    folder = Path(cache_dir or os.environ.get("SHALLOWSIM_CACHE") or Path.home() / ".cache" / "shallowsim")
+    path = folder / f"{key}.npz"
+    solution = None
+    try:
+        with np.load(path) as data:
+            solution = RadialSolution(data["r"], data["depth"], data["velocity"], float(data["t"]))
+    except (OSError, KeyError, ValueError):
+        pass
+    if solution is None:
+        solution = radial_dambreak(*params[:5], cells=params[5], g=params[6])
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f"{key}.{os.getpid()}.tmp.npz"
+            np.savez(tmp, r=solution.r, depth=solution.depth, velocity=solution.velocity, t=solution.t)
+            os.replace(tmp, path)
+        except OSError:
+            pass
+    _RADIAL_MEMORY[key] = solution
+    return solution
+
+
+_RADIAL_MEMORY: dict = {}
+
+
+# --------------------------------------------------------------------------- steady flow over a bump
+#: The three flows of SPEC §5 over the parabolic bump (Goutal & Maurel 1997): unit discharge q (m²/s)
+#: and the depth imposed at the outflow where the flow there is subcritical.
+BUMP_FLOWS = {
+    "subcritical": {"discharge": 4.42, "downstream": 2.0},
+    "transcritical": {"discharge": 1.53, "downstream": 0.66},
+    "shock": {"discharge": 0.18, "downstream": 0.33},
+}
+
+
+@dataclass(frozen=True)
+class BumpSolution:
+    """Steady depth and velocity over the bump, with the quantities that define them."""
+    x: np.ndarray
+    depth: np.ndarray
+    velocity: np.ndarray
+    bed: np.ndarray
+    regime: str                 # subcritical | transcritical | shock
+    discharge: float
+    critical_depth: float       # (q² / g)^(1/3)
+    head_upstream: float        # Bernoulli head q²/(2 g h²) + h + z upstream of the crest (or jump)
+    head_downstream: float      # ... downstream of the jump (= head_upstream without one)
+    jump_position: float        # x of the hydraulic jump, nan without one
+
+
+def bump_steady(x, flow="subcritical", g: float = 9.81) -> BumpSolution:
+    """Steady shallow-water flow over the bump z = height (1 - ((x - center) / half_width)²) (SPEC §5, §6).
+
+    `flow` is one of BUMP_FLOWS' names or a mapping with `discharge` (q), `downstream` (outflow depth,
+    None for a free outflow) and optionally the bed's `center` (10), `height` (0.2), `half_width` (2)
+    and the outflow position `length` (25). The discharge is constant and, on every smooth stretch,
+    so is the Bernoulli head q²/(2 g h²) + h + z; each x's depth is the root of that cubic on the
+    branch the flow is on (brentq):
+
+    * subcritical everywhere when the head set by the outflow depth clears the crest
+      (specific energy at the crest >= 1.5 h_c);
+    * otherwise the crest controls the flow: critical depth h_c = (q²/g)^(1/3) at the crest, the
+      subcritical branch upstream, the supercritical one downstream, and, where the outflow depth
+      can be reached, a hydraulic jump to the subcritical branch of the outflow's head at the x where
+      the momentum flux q²/h + g h²/2 is the same on both sides.
+    """
+    if isinstance(flow, str) and flow not in BUMP_FLOWS:
+        raise ValueError(f"unknown bump flow {flow!r}; one of {', '.join(BUMP_FLOWS)}")
+    params = dict(BUMP_FLOWS[flow]) if isinstance(flow, str) else dict(flow)
+    q = float(params["discharge"])
+    h_out = params.get("downstream")
+    center = float(params.get("center", 10.0))
+    height = float(params.get("height", 0.2))
+    half_width = float(params.get("half_width", 2.0))
+    length = float(params.get("length", 25.0))
+    if not q > 0:
+        raise ValueError(f"discharge must be > 0, got {q}")
+    x = np.atleast_1d(np.asarray(x, dtype=float))
+
+    def bed(xx):
+        d = np.abs(np.asarray(xx, dtype=float) - center)
+        return np.where(d < half_width, height * (1.0 - (d / half_width) ** 2), 0.0)
+
+    hc = (q * q / g) ** (1.0 / 3.0)
+    e_min = 1.5 * hc
+    crest = max(height, 0.0)
+
+    def head(h, z):
+        return q * q / (2.0 * g * h * h) + h + z
+
+    def depth(head_value, z, branch):
+        energy = head_value - z
+        if energy <= e_min * (1.0 + 1e-12):
+            return hc
+        f = lambda h: q * q / (2.0 * g * h * h) + h - energy  # noqa: E731
+        if branch == "sub":
+            return brentq(f, hc, energy, xtol=1e-14, rtol=1e-14, maxiter=200)
+        return brentq(f, q / math.sqrt(2.0 * g * energy), hc, xtol=1e-14, rtol=1e-14, maxiter=200)
+
+    def momentum(h):
+        return q * q / h + 0.5 * g * h * h
+
+    z = bed(x)
+    h_down_head = head(float(h_out), float(bed(length))) if h_out is not None and h_out > hc else None
+    jump = math.nan
+    if h_down_head is not None and h_down_head - crest >= e_min:
+        regime, h_up_head = "subcritical", h_down_head
+        h = np.array([depth(h_up_head, zi, "sub") for zi in z])
+    else:
+        h_up_head = e_min + crest
+        h_down = h_up_head
+        regime = "transcritical"
+        if h_down_head is not None and h_down_head >= e_min:
+            # the subcritical branch of the outflow's head exists from x_a on (downstream of the crest)
+            if crest - (h_down_head - e_min) > 0 and half_width > 0:
+                x_a = center + half_width * math.sqrt(max(0.0, 1.0 - (h_down_head - e_min) / height))
+            else:
+                x_a = center
+            gap = lambda xx: (momentum(depth(h_up_head, float(bed(xx)), "super"))  # noqa: E731
+                              - momentum(depth(h_down_head, float(bed(xx)), "sub")))
+            if x_a < length and gap(length) < 0:
+                lo = x_a
+                if gap(lo) < 0:       # only at round-off: the branches meet at x_a
+                    lo = center
+                jump = brentq(gap, lo, length, xtol=1e-12, rtol=1e-14, maxiter=200)
+                regime, h_down = "shock", h_down_head
+        h = np.empty_like(x)
+        for i, (xi, zi) in enumerate(zip(x, z)):
+            if xi <= center:
+                h[i] = depth(h_up_head, zi, "sub")
+            elif math.isnan(jump) or xi < jump:
+                h[i] = depth(h_up_head, zi, "super")
+            else:
+                h[i] = depth(h_down, zi, "sub")
+        h_down_head = h_down
+    return BumpSolution(x, h, q / h, z, regime, q, hc, h_up_head, h_down_head, jump)

@@ -100,6 +100,11 @@ def run(prepared: Prepared, out_dir: Path, on_progress=None) -> dict:
             "shallowsim_version": __version__,
             "started": _time.strftime("%Y-%m-%dT%H:%M:%S", _time.localtime(started)),
         }
+        open_flow = getattr(method, "open_flow", None)
+        flow = open_flow() if open_flow else None
+        if flow is not None:   # water through the open edges: the balance must be round-off small
+            data.update(flow)
+            data["volume_balance"] = final_volume - initial_volume - flow["volume_in"] + flow["volume_out"]
         diagnostics = getattr(method, "diagnostics", None)
         if diagnostics:
             data["diagnostics"] = diagnostics()

@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+BUFFER_IN, BUFFER_OUT = 2, 3   # `boundary` codes of the particles beyond inflow / outflow edges
+
 
 @dataclass
 class ParticleState:
@@ -20,7 +22,7 @@ class ParticleState:
     g: float = 9.81
     time: float = 0.0
     step: int = 0
-    boundary: np.ndarray | None = None   # 1 for particles a method keeps on a wall, else 0
+    boundary: np.ndarray | None = None   # 1 kept on a wall, 2 / 3 in an inflow / outflow buffer, else 0
 
     @property
     def n(self) -> int:
@@ -39,8 +41,34 @@ class ParticleState:
         return self.speed / np.sqrt(self.g * np.maximum(self.depth, 1e-300))
 
     @property
+    def fluid(self) -> np.ndarray:
+        """Particles inside the domain (not in the buffers beyond open edges)."""
+        if self.boundary is None:
+            return np.ones(self.n, dtype=bool)
+        return self.boundary < BUFFER_IN
+
+    @property
     def total_volume(self) -> float:
-        return float(np.sum(self.volume))
+        """The water in the domain (buffer particles beyond open edges excluded)."""
+        if self.boundary is None:
+            return float(np.sum(self.volume))
+        return float(np.sum(self.volume[self.fluid]))
+
+    def take(self, keep: np.ndarray) -> None:
+        """Keep only the particles where `keep` (a mask or index array) says so."""
+        for name in ("position", "velocity", "volume", "depth", "bed", "particle_id"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name)[keep]))
+        if self.boundary is not None:
+            self.boundary = np.ascontiguousarray(self.boundary[keep])
+
+    def append(self, position, velocity, volume, depth, bed, particle_id, boundary) -> None:
+        """Add particles at the end (ids chosen by the caller, unique over the run)."""
+        if self.boundary is None:
+            self.boundary = np.zeros(self.n, dtype=np.int8)
+        for name, extra in (("position", position), ("velocity", velocity), ("volume", volume), ("depth", depth),
+                            ("bed", bed), ("particle_id", particle_id), ("boundary", boundary)):
+            old = getattr(self, name)
+            setattr(self, name, np.ascontiguousarray(np.concatenate([old, np.asarray(extra, dtype=old.dtype)])))
 
     def point_fields(self) -> dict[str, np.ndarray]:
         """The per-particle fields written to every output (names fixed by the output format)."""

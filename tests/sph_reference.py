@@ -47,8 +47,13 @@ def density(pos, mass, smoothing, real, kind, dim, kappa=2.0):
 
 
 def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, real, *, kind, dim, g,
-                  form, viscosity, alpha, beta, eps, correction, kappa=2.0):
-    """The momentum equation of SPEC §2 for the real particles, as in pairs.accelerations."""
+                  form, viscosity, alpha, beta, eps, correction, kappa=2.0, moment_fix=False):
+    """The momentum equation of SPEC §2 for the real particles, as in pairs.accelerations.
+
+    moment_fix: the difference term (bed in the conservative form, eta in the balanced one) is taken
+    out of the pair sums and multiplied by the inverse first moment B_i = sum_j V_j G_ij (x_j - x_i)^T
+    (symmetric part, eigenvalues clipped at 0.05; in 1D its xx entry).
+    """
     xi = pos[real][:, None, :]
     d = xi - pos[None, :, :]                       # x_i - x_j
     r2 = np.sum(d * d, axis=2)
@@ -89,8 +94,26 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
     mj = mass[None, :]
     vj = mj / hj
     zi, zj = bed[real][:, None], bed[None, :]
+    fixed = None
+    if moment_fix and form != "source":
+        q_i, q_j = (zi, zj) if form == "conservative" else (hi + zi, hj + zj)
+        diff = g * vj * (q_j - q_i)
+        diff[r2 == 0] = 0.0
+        gc = np.where((r2 == 0)[..., None], 0.0, grad_c)
+        p_sum = np.einsum("ij,ijk->ik", diff, gc)
+        moment = -np.einsum("ij,ijk,ijl->ikl", vj * np.ones_like(diff), gc, d)   # sum V_j G (x_j - x_i)^T
+        fixed = np.zeros_like(p_sum)
+        for k in range(len(p_sum)):
+            if dim == 1:
+                fixed[k, 0] = p_sum[k, 0] / max(moment[k, 0, 0], 0.05)
+            else:
+                lam, vec = np.linalg.eigh(0.5 * (moment[k] + moment[k].T))
+                fixed[k] = vec @ ((vec.T @ p_sum[k]) / np.maximum(lam, 0.05))
+        zi, zj = np.zeros_like(zi), np.zeros_like(zj)          # the difference term is done
+        if form == "balanced":
+            hi, hj = np.zeros_like(hi), np.zeros_like(hj)
     if form == "conservative":
-        visc = mj * pi / (0.5 * (hi + hj)) + g * vj * (zj - zi)
+        visc = mj * pi / (0.5 * (depth[real][:, None] + depth[None, :])) + g * vj * (zj - zi)
         if correction == "none":
             p = g * mj * 0.5
             term = p[..., None] * (grad_i / omega[real][:, None, None] + grad_j / omega[None, :, None]) \
@@ -98,13 +121,14 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
         else:
             term = (g * mj + visc)[..., None] * grad_c
     elif form == "balanced":
-        coef = g * vj * (hj + zj - hi - zi) + mj * pi / (0.5 * (hi + hj))
+        coef = g * vj * (hj + zj - hi - zi) + mj * pi / (0.5 * (depth[real][:, None] + depth[None, :]))
         term = coef[..., None] * grad_c
     else:
         coef = vj * (g * (hi + zi + hj + zj) + pi)
         term = coef[..., None] * grad_c
     term[r2 == 0] = 0.0
-    return -term.sum(axis=1)
+    out = -term.sum(axis=1)
+    return out if fixed is None else out - fixed
 
 
 def shepard(pos, mass, depth, smoothing, real, kind, dim, kappa=2.0):

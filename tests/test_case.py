@@ -86,7 +86,9 @@ def test_small_cases_parse_with_expected_values():
 
 BUNDLED = {"cylindrical_sph", "dambreak_1d_sph", "dambreak_channel_sph", "stagnation",
            "dambreak_channel", "channel_converging", "channel_diverging", "channel_contraction_slight",
-           "channel_contraction_sudden", "cylindrical", "cylindrical_square"}
+           "channel_contraction_sudden", "cylindrical", "cylindrical_square",
+           "dambreak_dry_1d_sph", "dambreak_dry_channel_sph", "beach_runup_sph",
+           "bump_subcritical", "bump_transcritical", "bump_shock"}
 
 
 def test_all_bundled_cases_parse(cases_dir):
@@ -415,10 +417,51 @@ def test_truncated_gaussian_needs_fixed_smoothing_length():
     assert parse_case(dambreak_1d(sph={"kernel": "gaussian_truncated", "smoothing_length": "fixed"}))
 
 
-@pytest.mark.parametrize("kind", ["inflow", "outflow"])
-def test_open_boundary_not_available(kind):
-    data = column_2d(**{"domain.boundaries": [{"edges": [0, 2], "kind": "wall"}, {"edges": [3], "kind": kind}]})
-    expect_error(data, "domain.boundaries[1].kind", f"'{kind}' edges are not available yet", "use wall")
+def test_open_boundaries_parse():
+    data = column_2d(**{"domain.boundaries": [{"edges": [3], "kind": "inflow", "discharge": 1.5, "depth": 0.4},
+                                              {"edges": [1], "kind": "outflow", "depth": 2.0}]})
+    case = parse_case(data)
+    assert case.domain.edge_kinds == ["wall", "outflow", "wall", "inflow"]
+    inflow, outflow = sorted(case.domain.open_edges, key=lambda e: e.kind)
+    assert (inflow.index, inflow.discharge, inflow.depth) == (3, 1.5, 0.4)
+    assert (outflow.index, outflow.depth) == (1, 2.0)
+    free = parse_case(column_2d(**{"domain.boundaries": [{"edges": [1], "kind": "outflow"}]}))
+    assert free.domain.open_edges[0].depth is None
+    table = parse_case(column_2d(**{"domain.boundaries": [{"edges": [3], "kind": "inflow",
+                                                           "hydrograph": [[0, 0.0], [10, 2.0]]}]}))
+    edge = table.domain.open_edges[0]
+    assert edge.discharge_at(5.0) == 1.0 and edge.inflow_volume(0.0, 10.0) == pytest.approx(10.0)
+
+
+def test_open_edges_follow_a_clockwise_polygon():
+    """Edges are numbered as written; a clockwise polygon is stored reversed, its kinds with it."""
+    clockwise = [[0, 0], [0, 10], [10, 10], [10, 0]]         # edge 0: x = 0 (left), edge 2: x = 10 (right)
+    case = parse_case(column_2d(**{"domain.rectangle": DELETE, "domain.polygon": clockwise,
+                                   "domain.boundaries": [{"edges": [0], "kind": "inflow", "discharge": 1.0},
+                                                         {"edges": [2], "kind": "outflow"}]}))
+    v = case.domain.vertices
+    for edge in case.domain.open_edges:
+        a, b = v[edge.index], v[(edge.index + 1) % len(v)]
+        assert a[0] == b[0] == (0.0 if edge.kind == "inflow" else 10.0)
+        assert case.domain.edge_kinds[edge.index] == edge.kind
+
+
+def test_bad_open_boundaries():
+    def boundary(**item):
+        return column_2d(**{"domain.boundaries": [{"edges": [3], **item}]})
+    expect_error(boundary(kind="inflow"), "domain.boundaries[0]", "exactly one of discharge")
+    expect_error(boundary(kind="inflow", discharge=1.0, hydrograph=[[0, 1], [1, 1]]), "domain.boundaries[0]",
+                 "exactly one of discharge")
+    expect_error(boundary(kind="inflow", discharge=-1.0), "domain.boundaries[0].discharge", ">= 0")
+    expect_error(boundary(kind="inflow", hydrograph=[[0, 1], [0, 2]]), "domain.boundaries[0].hydrograph",
+                 "times must increase")
+    expect_error(boundary(kind="inflow", hydrograph=[[0, 1]]), "domain.boundaries[0].hydrograph", "two [t, q]")
+    expect_error(boundary(kind="outflow", discharge=1.0), "domain.boundaries[0].discharge", "inflow edges")
+    expect_error(boundary(kind="outflow", depth=-2), "domain.boundaries[0].depth", "> 0")
+    expect_error(boundary(kind="wall", depth=1.0), "domain.boundaries[0].depth", "not walls")
+    twice = column_2d(**{"domain.boundaries": [{"edges": [3], "kind": "outflow"},
+                                               {"edges": [3], "kind": "inflow", "discharge": 1.0}]})
+    expect_error(twice, "domain.boundaries[1].edges", "edge 3 is given twice")
 
 
 def test_bad_boundary_entries():

@@ -138,7 +138,7 @@ def test_cases_lists_the_bundled_cases(runner, cases_dir):
     assert result.exit_code == 0
     lines = result.stdout.strip().splitlines()
     assert [line.split()[0] for line in lines] == sorted(f.stem for f in cases_dir.glob("*.yaml"))
-    assert len(lines) == 11
+    assert len(lines) == len(list(cases_dir.glob("*.yaml")))   # one line per bundled case
     for line in lines:
         name = line.split()[0]
         description = yaml.safe_load((cases_dir / f"{name}.yaml").read_text())["description"]

@@ -187,20 +187,24 @@ def test_friction_decay_matches_the_analytic_law(dt):
     assert np.all(np.diff(speeds, axis=0) <= 0) and np.all(speeds > 0)
 
 
-def test_friction_balances_gravity_at_manning_velocity_first_order():
-    """A constant driving acceleration g S0 against friction: the velocity tends to Manning's normal velocity
-    V = h^(2/3) sqrt(S0) / n; the discrete steady state is off by O(dt) (first order)."""
+def test_friction_balances_gravity_at_manning_velocity_second_order():
+    """A constant driving acceleration a = g S0 against friction: the velocity tends to Manning's normal
+    velocity V = h^(2/3) sqrt(S0) / n. With the friction Strang-split around the step (half, step, half)
+    the discrete steady state solves k u^2 = a (1 - (k u dt / 2)^2), k = g n^2 / h^(4/3), i.e.
+    u = V / sqrt(1 + a k dt^2 / 4): second order (applied once after the step it was V - a dt / 2)."""
     n, h, slope = 0.03, 2.0, 1e-2         # V = 5.3 m/s, relaxation time 1 / (2 g n^2 V / h^(4/3)) = 27 s
     v_manning = h ** (2 / 3) * math.sqrt(slope) / n
+    k, a = G * n * n / h ** (4.0 / 3.0), G * slope
     errors = []
     for dt in (0.4, 0.2, 0.1):
         state = make_state([[0.0, 0.0]], [[0.0, 0.0]], [h])
-        run(state, Mock(a0=(G * slope, 0.0), dt=dt), spec(600.0, dt=dt), manning=n)
+        run(state, Mock(a0=(a, 0.0), dt=dt), spec(600.0, dt=dt), manning=n)
         errors.append(abs(state.velocity[0, 0] - v_manning))
         assert state.velocity[0, 0] < v_manning and state.velocity[0, 1] == 0.0
+        assert state.velocity[0, 0] == pytest.approx(v_manning / math.sqrt(1 + a * k * dt * dt / 4), rel=1e-9)
     ratios = [a / b for a, b in zip(errors, errors[1:])]
-    assert ratios == pytest.approx([2.0, 2.0], rel=0.02)
-    assert errors[-1] == pytest.approx(0.5 * 0.1 * G * slope, rel=0.02)      # dt a / 2
+    assert ratios == pytest.approx([4.0, 4.0], rel=0.01)
+    assert errors[-1] < 1e-5 * v_manning
 
 
 def test_apply_friction_directly():

@@ -60,13 +60,14 @@ def test_density_matches_numpy(dim, kernel, smoothing_length):
         assert np.ptp(work.smoothing[work.is_real]) > 0.05  # really variable on this layout
 
 
-CASES = [(form, visc, corr) for form in ("conservative", "balanced", "source")
-         for visc in ("riemann", "monaghan") for corr in ("none", "partial", "full")]
+CASES = [(form, visc, corr, fix) for form in ("conservative", "balanced", "source")
+         for visc in ("riemann", "monaghan") for corr in ("none", "partial", "full")
+         for fix in ((False, True) if form != "source" else (False,))]
 
 
-@pytest.mark.parametrize("form,viscosity,correction", CASES)
+@pytest.mark.parametrize("form,viscosity,correction,moment_fix", CASES)
 @pytest.mark.parametrize("dim", [1, 2])
-def test_accelerations_match_numpy(form, viscosity, correction, dim):
+def test_accelerations_match_numpy(form, viscosity, correction, moment_fix, dim):
     kernel = "wendland_c2" if dim == 2 else "gaussian"
     params = SPHParameters(kernel=kernel, smoothing=1.4, smoothing_length="variable", viscosity=viscosity,
                            alpha=0.8, beta=0.5, correction=correction, momentum=form)
@@ -84,11 +85,12 @@ def test_accelerations_match_numpy(form, viscosity, correction, dim):
     acc = np.zeros((n_all, 2))
     pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
                         corr, grad_corr, work.is_real, work.offsets, work.nbr, *solver._kernel_args(),
-                        9.81, solver.form, solver.viscosity, 0.8, 0.5, params.eps, solver.correction, acc)
+                        9.81, solver.form, solver.viscosity, 0.8, 0.5, params.eps, solver.correction, moment_fix,
+                        acc)
     expected = ref.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega,
                                  work.bed, corr, grad_corr, work.is_real, kind=kernel, dim=dim, g=9.81,
                                  form=form, viscosity=viscosity, alpha=0.8, beta=0.5, eps=params.eps,
-                                 correction=correction)
+                                 correction=correction, moment_fix=moment_fix)
     scale = np.max(np.abs(expected))
     assert scale > 0.1
     np.testing.assert_allclose(acc[work.is_real], expected, rtol=1e-8, atol=1e-10 * scale)
@@ -128,3 +130,34 @@ def test_sample_depth_reproduces_uniform_depth_and_particles():
     # Shepard interpolation of the particle depths: within their range everywhere, walls included
     assert np.all(h >= state.depth.min() - 1e-12) and np.all(h <= state.depth.max() + 1e-12)
     assert np.all(solver.sample_depth(state, np.array([[500.0, 500.0]])) == 0.0)  # no particle reaches
+
+
+@pytest.mark.parametrize("dim", [1, 2])
+def test_moment_correction_gives_the_exact_gradient_at_a_free_edge(dim):
+    """A patch of particles with free edges (no wall in reach: the edge of a dry front) and a free
+    surface eta = 5 + a.x: with sph.moment_correction the balanced form's acceleration is -g a at every
+    particle, edges and corners included; without it the edge particles feel about half of it (their
+    kernel sum is one-sided), which is what let fronts run up a beach too high."""
+    a = np.array([0.02, -0.01]) if dim == 2 else np.array([0.02, 0.0])
+    state, _, _ = jittered_state(dim, n_side=8, velocity=0.0)
+    far = Domain.interval(-1e4, 1e4) if dim == 1 else Domain(2, np.array([[-1e4, -1e4], [1e4, -1e4], [1e4, 1e4],
+                                                                           [-1e4, 1e4]]))
+    out = {}
+    for fix in (True, False):
+        params = SPHParameters(momentum="balanced", moment_correction=fix)
+        solver = SPHSolver(params, far, fields.Constant(0.0), 9.81, 1.0)
+        solver.initialise(state)
+        work = solver.update_depth(state)
+        assert solver.n_ghosts == 0
+        bed = 5.0 + work.pos @ a - work.depth            # eta_i = 5 + a.x_i exactly
+        n_all = len(work.source)
+        acc = np.zeros((n_all, 2))
+        pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, bed,
+                            np.ones(n_all), np.zeros((n_all, 2)), work.is_real, work.offsets, work.nbr,
+                            *solver._kernel_args(), 9.81, solver.form, solver.viscosity, 1.0, 0.0, params.eps,
+                            solver.correction, fix, acc)
+        out[fix] = acc[work.is_real]
+    exact = -9.81 * a
+    np.testing.assert_allclose(out[True], np.tile(exact, (len(out[True]), 1)), rtol=0, atol=1e-12)
+    edge_error = np.max(np.linalg.norm(out[False] - exact, axis=1)) / np.linalg.norm(exact)
+    assert edge_error > 0.3                               # measured 0.55 (1D), 0.73 (2D) at the edges

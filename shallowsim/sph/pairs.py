@@ -138,10 +138,19 @@ def shepard(pos, mass, depth, smoothing, is_real, offsets, nbr, dim, kind, suppo
 @njit(cache=True, parallel=True)
 def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr,
                   dim, kind, support, shift, norm, g, form, viscosity, alpha, beta, eps_rel,
-                  correction, acc):
+                  correction, moment_fix, acc):
     """Momentum equation: free-surface (pressure) term and artificial viscosity, per form (SPEC §2).
 
     Kernel gradients are grad_i W(r, l) = G(l) (x_i - x_j) with G = norm (f'/q) / l^(dim+2).
+
+    With `moment_fix`, the difference term P_i = sum_j V_j (q_j - q_i) G_ij (q = eta in the
+    balanced form, the bed z in the conservative one) is replaced by B_i^-1 P_i, B_i =
+    sum_j V_j G_ij (x_j - x_i)^T the kernel's first moment, so the gradient is exact for a
+    linear q wherever B_i is invertible. In a full neighbourhood B_i ~ I; at a dry front
+    (neighbours on one side only, spread over a fraction of the support) it falls to ~0.2
+    and the plain sum misses most of the bed slope: a front ran up a 1/20 beach past 3 m
+    where the exact one stops at 2 m. A lake at rest stays exact (eta_j - eta_i = 0). The
+    eigenvalues of B_i are kept >= MOMENT_MIN so a degenerate neighbourhood cannot amplify noise.
     """
     n = pos.shape[0]
     wave_speed = np.sqrt(g * depth)
@@ -161,6 +170,12 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
         gnorm_i = norm / ipow(li, dim + 2)
         ax = 0.0
         ay = 0.0
+        px = 0.0                        # moment_fix: the difference term's sum and the first moment B
+        py = 0.0
+        bxx = 0.0
+        bxy = 0.0
+        byx = 0.0
+        byy = 0.0
         for k in range(offsets[i], offsets[i + 1]):
             j = nbr[k]
             dx = xi - pos[j, 0]
@@ -205,9 +220,21 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
                     else:
                         gxv += 0.5 * wbar * (grad_corr[i, 0] - grad_corr[j, 0])
                         gyv += 0.5 * wbar * (grad_corr[i, 1] - grad_corr[j, 1])
+            if form != SOURCE:
+                # the difference term: bed (conservative) or free surface (balanced), g V_j (q_j - q_i)
+                diff = g * area[j] * ((bed[j] - zi) if form == CONSERVATIVE else (depth[j] + bed[j] - etai))
+                coef = 2.0 * mass[j] * pi_ij / (hi + depth[j])
+                if moment_fix:
+                    px += diff * gxv
+                    py += diff * gyv
+                    bxx -= area[j] * gxv * dx
+                    bxy -= area[j] * gxv * dy
+                    byx -= area[j] * gyv * dx
+                    byy -= area[j] * gyv * dy
+                else:
+                    coef += diff
             if form == CONSERVATIVE:
                 # viscous and bed terms on the symmetrised gradient; bed by the SPH difference form
-                coef = 2.0 * mass[j] * pi_ij / (hi + depth[j]) + g * area[j] * (bed[j] - zi)
                 if correction == NO_CORRECTION:
                     p = 0.5 * g * mass[j] * (grad_i * inv_omega[i] + grad_j * inv_omega[j])
                     ax -= p * dx + coef * gxv
@@ -217,15 +244,48 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
                     ax -= coef * gxv
                     ay -= coef * gyv
             elif form == BALANCED:
-                coef = g * area[j] * (depth[j] + bed[j] - etai) + 2.0 * mass[j] * pi_ij / (hi + depth[j])
                 ax -= coef * gxv
                 ay -= coef * gyv
             else:
                 coef = area[j] * (g * (etai + depth[j] + bed[j]) + pi_ij)
                 ax -= coef * gxv
                 ay -= coef * gyv
+        if moment_fix and form != SOURCE:
+            cx, cy = _moment_solve(dim, bxx, bxy, byx, byy, px, py)
+            ax -= cx
+            ay -= cy
         acc[i, 0] = ax
         acc[i, 1] = ay
+
+
+MOMENT_MIN = 0.05   # smallest eigenvalue of the first moment B used by moment_fix (at most 20x amplification)
+
+
+@njit(cache=True, inline="always")
+def _moment_solve(dim, bxx, bxy, byx, byy, px, py):
+    """B^-1 p with the (symmetrised) first moment B's eigenvalues kept >= MOMENT_MIN."""
+    if dim == 1:
+        return px / max(bxx, MOMENT_MIN), 0.0
+    a = bxx
+    b = 0.5 * (bxy + byx)
+    c = byy
+    mean = 0.5 * (a + c)
+    rad = math.sqrt(0.25 * (a - c) * (a - c) + b * b)
+    l1 = max(mean + rad, MOMENT_MIN)
+    l2 = max(mean - rad, MOMENT_MIN)
+    # eigenvector of the larger eigenvalue
+    if rad == 0.0:
+        ex, ey = 1.0, 0.0
+    elif a >= c:
+        ex, ey = a - mean + rad, b
+    else:
+        ex, ey = b, c - mean + rad
+    norm_e = math.sqrt(ex * ex + ey * ey)
+    ex /= norm_e
+    ey /= norm_e
+    p1 = (px * ex + py * ey) / l1           # components along (ex, ey) and (-ey, ex)
+    p2 = (-px * ey + py * ex) / l2
+    return p1 * ex - p2 * ey, p1 * ey + p2 * ex
 
 
 @njit(cache=True, parallel=True)

@@ -17,6 +17,7 @@ class SPHParameters:
     eps: float = 0.01                  # regularisation of 1/r, relative to l
     momentum: str = "auto"             # auto | conservative | balanced | source
     initial_mass: str = "area"         # area | fit
+    moment_correction: bool = True     # difference terms (bed, or eta when balanced) exact for linear fields
 
 
 #: the source's own scheme (chapter 5): `sph: {preset: source}`

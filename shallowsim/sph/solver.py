@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..boundaries import ParticleBuffers
 from ..geometry import Domain
 from . import kernels, pairs
 from .parameters import SPHParameters
@@ -67,6 +68,8 @@ class SPHSolver:
         self.form = _FORMS[momentum]
         self.viscosity = _VISCOSITIES[params.viscosity]
         self.correction = _CORRECTIONS[params.correction]
+        # first-moment correction of the difference terms; on a flat bed the conservative form has none
+        self.moment_fix = params.moment_correction and (momentum == "balanced" or not getattr(bed, "is_constant", False))
         self.smoothing_length = np.empty(0)
         self.n_ghosts = 0
         self.list_rebuilds = 0
@@ -74,13 +77,42 @@ class SPHSolver:
 
     # ------------------------------------------------------------------ set-up
     def initialise(self, state) -> None:
-        """Smoothing lengths from the seeding spacing, depth by summation, optional mass fitting."""
+        """Smoothing lengths from the seeding spacing, depth by summation, optional mass fitting.
+
+        With open edges, the buffer particles beyond them are added to the state first.
+        """
+        self.buffers = None
+        if self.domain.open_edges:
+            # enough rows that a particle at the edge has its whole support, however l grows
+            layers = int(np.ceil(2.0 * self.support * self.params.smoothing)) + 1
+            self.buffers = ParticleBuffers(self.domain, self.spacing, layers, self.g)
+            self.buffers.seed(state, self.bed_field, state.time)
+        seeded_depth = state.depth.copy()
         self.smoothing_length = np.full(state.n, self.params.smoothing * self.spacing)
         self.nominal = state.volume.copy()
         state.bed = self.bed_field(state.position)
         if self.params.initial_mass == "fit":
             self._fit_masses(state)
         self.update_depth(state)
+        if self.buffers is not None:
+            self.buffers.depth_scale = self._lattice_depth_ratio(state, seeded_depth)
+            self.update_depth(state)
+
+    def _lattice_depth_ratio(self, state, seeded_depth) -> float:
+        """Summed over seeded depth, at the particles a full support away from every edge (median)."""
+        if self.params.initial_mass == "fit":
+            return 1.0
+        reach = self.support * float(np.max(self.smoothing_length))
+        if self.dim == 1:
+            a, b = self.domain.vertices[0, 0], self.domain.vertices[1, 0]
+            x = state.position[:, 0]
+            far = (x - a > reach) & (b - x > reach)
+        else:
+            far = self.domain.contains(state.position) & (self.domain.edge_distance(state.position) > reach)
+        far &= state.fluid
+        if not np.any(far):
+            return 1.0
+        return float(np.median(state.depth[far] / seeded_depth[far]))
 
     def _fit_masses(self, state) -> None:
         """Choose the masses so the summed depth equals the seeded depth at every particle.
@@ -168,6 +200,16 @@ class SPHSolver:
         self.smoothing_length[owner] = work.smoothing[work.is_real]
         omega_real = np.empty(state.n)
         omega_real[owner] = omega[work.is_real]
+        if self.buffers is not None:   # buffer particles carry their edge's boundary depth
+            # only the particles inside need the list rebuilt when their l reached its cap
+            at_cap = work.smoothing[work.is_real] >= work.l_cap[work.is_real]
+            capped = int(np.sum(at_cap & state.fluid[owner]))
+            idx, prescribed = self.buffers.prescribed_depth(state)
+            state.depth[idx] = prescribed
+            if self.variable:
+                self.smoothing_length[idx] = self.params.smoothing * (self.nominal[idx] / prescribed) ** (1.0 / self.dim)
+            # the grad-h factor of a lattice in the same state: the fluid's typical one
+            omega_real[idx] = float(np.median(omega_real[state.fluid])) if self.variable else 1.0
         # ghosts carry the depth, smoothing length and grad-h factor of their source
         work.depth = state.depth[work.source]
         work.smoothing = self.smoothing_length[work.source]
@@ -193,6 +235,8 @@ class SPHSolver:
         """
         velocity = state.velocity if velocity is None else velocity
         state.bed = self.bed_field(state.position)
+        if self.buffers is not None:
+            self.buffers.update_states(state, state.time)
         work = self.update_depth(state, velocity)
         n_all = len(work.source)
         corr = np.ones(n_all)
@@ -203,11 +247,13 @@ class SPHSolver:
         pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
                             corr, grad_corr, work.is_real, work.offsets, work.nbr, *self._kernel_args(),
                             self.g, self.form, self.viscosity, self.params.alpha, self.params.beta,
-                            self.params.eps, self.correction, acc)
+                            self.params.eps, self.correction, self.moment_fix, acc)
         out = np.empty((state.n, 2))
         out[work.source[work.is_real]] = acc[work.is_real]
         if self.dim == 1:
             out[:, 1] = 0.0
+        if self.buffers is not None:
+            out[~state.fluid] = 0.0   # buffer particles move with the boundary state
         return out
 
     def _shepard(self, state, work: _Work):
@@ -232,10 +278,39 @@ class SPHSolver:
         return cfl * float(np.min(self.smoothing_length)) / float(np.max(signal))
 
     def constrain(self, state, velocity) -> int:
-        """Reflect back any particle that crossed a wall (a safety net behind the ghosts)."""
-        n = self.domain.reflect_inside(state.position, velocity)
+        """Reflect back any particle that crossed a wall (a safety net behind the ghosts).
+
+        Buffer particles beyond open edges are left alone and take their edge's velocity.
+        """
+        if self.buffers is None:
+            n = self.domain.reflect_inside(state.position, velocity)
+        else:
+            fluid = np.nonzero(state.fluid)[0]
+            pos, vel = state.position[fluid], velocity[fluid]
+            n = self.domain.reflect_inside(pos, vel)
+            if n:
+                state.position[fluid], velocity[fluid] = pos, vel
+            self.buffers.impose_velocity(state, velocity)
         self.wall_reflections += n
         return n
+
+    def adapt(self, state) -> bool:
+        """Particles in and out through the open edges (the time loop calls this after each step)."""
+        if self.buffers is None:
+            return False
+        changed = self.buffers.exchange(state, self.bed_field, state.time)
+        if changed is None:
+            return False
+        keep, added = changed
+        new = slice(len(state.volume) - added, None)
+        self.nominal = np.concatenate([self.nominal[keep], state.volume[new]])
+        self.smoothing_length = np.concatenate([self.smoothing_length[keep], self.params.smoothing * (
+            state.volume[new] / state.depth[new]) ** (1.0 / self.dim)])
+        return True
+
+    def open_flow(self) -> dict | None:
+        """Volumes that entered and left through the open edges so far."""
+        return self.buffers.report() if self.buffers is not None else None
 
     def sample_depth(self, state, points: np.ndarray) -> np.ndarray:
         """Depth at arbitrary points by Shepard interpolation of the particle depths (walls by ghosts)."""

@@ -1,0 +1,19 @@
+name: bump_transcritical
+description: Steady flow over the parabolic bump (25 m, SPH, 0.1 m), subcritical to supercritical at the crest, q = 1.53 m^2/s, 200 s
+method: sph              # open edges are SPH's so far
+time:
+  end: 200.0
+  cfl: 0.4
+  output_interval: 10.0
+domain:
+  interval: [0.0, 25.0]  # the 25 m x 1 m channel of SPEC §5 as a line; edge 0 is x = 0, edge 1 x = 25
+  boundaries:
+    - {edges: [0], kind: inflow, discharge: 1.53}
+    - {edges: [1], kind: outflow, depth: 0.66}    # imposed while the exit is subcritical; the steady exit is supercritical (free)
+particles:
+  spacing: 0.1
+bed: {type: bump, center: 10.0, height: 0.2, half_width: 2.0}   # z = 0.2 - 0.05 (x - 10)^2 on 8..12
+initial:
+  free_surface: 0.66
+  velocity: [0, 0]
+reference: {type: bump, flow: transcritical}
