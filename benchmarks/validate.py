@@ -45,6 +45,10 @@ SETTINGS = {
     "cylindrical_square": ["particles.count=10000", "reference=radial", "time.output_interval=1.25"],
     "cylindrical_sph": ["particles.count=10000", "reference=radial"],
     "stagnation": ["particles.spacing=5", "time.end=50", "time.output_interval=12.5"],
+    # the bump flows at the 0.1 m, each until it has settled
+    "bump_subcritical": ["time.end=60", "time.output_interval=15"],
+    "bump_transcritical": ["time.end=100", "time.output_interval=25"],
+    "bump_shock": ["time.output_interval=50"],
 }
 
 
@@ -223,7 +227,7 @@ def render(entries, total_seconds: float, workers: int) -> str:
            "for the symmetric flow every 2D case should keep, up to that interpolation's error, which is largest "
            "at shocks and where the lattice is not itself symmetric. "
            "Cases without an analytic reference (the channels with contractions and width changes) have only "
-           "that and the volume check. Wall time is the time loop with its outputs (one thread).", ""]
+           "that and the volume check (with open edges: the balance V_end - V_start - V_in + V_out, relative). Wall time is the time loop with its outputs (one thread).", ""]
     out += ["## SPH and NVM side by side", "",
             "E1 where the case has a reference (the lake at rest: the largest speed left), else the mirror "
             "measure; L1 of the depth error; wall time of the time loop (one thread).", ""]

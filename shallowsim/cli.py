@@ -190,7 +190,8 @@ def check(case, method, overrides):
     extent = f"[{lo[0]:g}, {hi[0]:g}]" if c.dim == 1 else f"[{lo[0]:g}, {hi[0]:g}] x [{lo[1]:g}, {hi[1]:g}]"
     rows = [("case", c.name), ("description", c.description or "-"), ("method", c.method),
             ("dimension", f"{c.dim}D, domain {extent}, {'length' if c.dim == 1 else 'area'} {c.domain.area:g}"),
-            ("particles", f"{st.n} ({c.particles.layout} layout, spacing {c.particles.spacing:.6g} m)"),
+            ("particles", f"{int(st.fluid.sum())} ({c.particles.layout} layout, spacing {c.particles.spacing:.6g} m)"
+             + (f" + {st.n - int(st.fluid.sum())} in the buffers beyond open edges" if not st.fluid.all() else "")),
             ("water volume", f"{st.total_volume:.10g}"),
             ("time step", (f"fixed {c.time.dt:g} s" if c.time.dt is not None else
                            f"CFL {c.time.cfl:g}, first dt {dt:.4g} s") + f", integrator {c.time.integrator}"),

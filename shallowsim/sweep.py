@@ -353,7 +353,9 @@ def _row(task: dict, summary: dict | None, status: str, skipped: bool = False) -
     row.update({"spacing": s.get("spacing"), "particles": s.get("particles"), "steps": s.get("steps"),
                 "wall_seconds": s.get("wall_seconds"),
                 "particle_steps_per_second": s.get("particle_steps_per_second"),
-                "volume_relative_change": s.get("volume_relative_change"),
+                # with open edges, what matters is the balance V_end - V_start - V_in + V_out
+                "volume_relative_change": (s["volume_balance"] / s["initial_volume"] if "volume_balance" in s
+                                           else s.get("volume_relative_change")),
                 "L1": errors.get("L1"), "L2": errors.get("L2"), "Linf": errors.get("Linf"),
                 "E1": errors.get("E1_axis", errors.get("E1")),
                 "reference": errors.get("reference"), "errors": errors, "folder": task["out_dir"]})

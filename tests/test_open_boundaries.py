@@ -94,3 +94,53 @@ def test_hydrograph_delivers_its_volume(tmp_path):
     assert flow["volume_in"] == pytest.approx(0.5 * 10 * 1.0 + 10 * 1.0, rel=0.01)
     assert abs(balance) <= 1e-12 * (initial_volume + flow["volume_in"])
     assert np.all(prep.state.depth > 0) and np.all(np.isfinite(prep.state.velocity))
+
+
+@pytest.mark.slow
+def test_bump_shock_jump_position():
+    """The 200 s run to the steady jump (make test-slow): measured at 11.82 m against 11.666 m, L1 0.55 %."""
+    case, prep = _run("bump_shock")
+    x, depth, discharge, exact = _steady_profile(case, prep)
+    assert np.sum(np.abs(depth - exact.depth)) / np.sum(exact.depth) <= 0.01
+    after = (x > 10.5) & (x < 20.0)
+    xs, hs = x[after], depth[after]
+    middle = 0.5 * (hs.min() + hs.max())
+    rise = np.nonzero((hs[:-1] < middle) & (hs[1:] >= middle))[0]
+    assert len(rise) == 1
+    k = rise[0]
+    jump = xs[k] + (middle - hs[k]) / (hs[k + 1] - hs[k]) * (xs[k + 1] - xs[k])
+    assert abs(jump - exact.jump_position) <= 0.2
+    upstream = x < 7.0
+    assert np.max(np.abs(discharge[upstream] - exact.discharge)) <= 0.02 * exact.discharge
+
+
+NORMAL_FLOW = """
+    name: normal_flow
+    method: sph
+    time: {end: 600.0, cfl: 0.4}
+    domain:
+      interval: [0, 200]
+      boundaries:
+        - {edges: [0], kind: inflow, discharge: 0.5}
+        - {edges: [1], kind: outflow, depth: DEPTH}
+    particles: {spacing: 1.0}
+    bed: {type: profile, points: [[0, 0.4], [200, 0.0]]}
+    initial: {depth: 1.0}
+    physics: {manning: 0.05}
+"""
+
+
+def test_uniform_flow_on_a_slope_reaches_normal_depth(tmp_path):
+    """q = 0.5 m^2/s down a 1/500 slope with Manning n = 0.05: h_n = (n q / sqrt(S0))^(3/5) = 0.705 m.
+
+    The outflow holds h_n, the start is 1 m deep and still; friction and gravity must balance at
+    h_n all along (friction with exponent 1 instead of 4/3 would give 0.679 m)."""
+    normal = reference.normal_depth(0.5, 0.05, 0.002)
+    path = tmp_path / "normal.yaml"
+    path.write_text(textwrap.dedent(NORMAL_FLOW.replace("DEPTH", f"{normal:.6f}")))
+    case, prep = _run(path)
+    state = prep.state
+    fluid = state.fluid
+    depth, discharge = state.depth[fluid], (state.depth * state.velocity[:, 0])[fluid]
+    assert np.max(np.abs(depth / normal - 1.0)) <= 0.01   # measured 0.39 % (SPH's lattice sum alone: 0.17 %)
+    assert np.max(np.abs(discharge / 0.5 - 1.0)) <= 0.01  # measured 0.37 %
