@@ -563,6 +563,7 @@ def _parse_nvm(d: dict) -> NVMParameters:
     spec.alpha_expansion = _number(s, "alpha_expansion", "nvm", spec.alpha_expansion, minimum=0)
     spec.alpha = _number(s, "alpha", "nvm", spec.alpha, minimum=0)
     spec.eps = _number(s, "eps", "nvm", spec.eps, exclusive_minimum=0, maximum=1.0)
+    spec.viscosity = _choice(s, "viscosity", "nvm", ("rusanov", "muscl"), spec.viscosity)
     spec.interpolation = _choice(s, "interpolation", "nvm", ("laplace", "sibson"), spec.interpolation)
     spec.flux = _choice(s, "flux", "nvm", ("laplace", "mean"), spec.flux)
     spec.boundary = _choice(s, "boundary", "nvm", ("slide",), spec.boundary)

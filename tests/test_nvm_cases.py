@@ -234,3 +234,18 @@ def test_cli_writes_the_voronoi_cells_series(tmp_path):
             x, y = mesh.points[polygon, 0], mesh.points[polygon, 1]
             area += 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
     assert area == pytest.approx(100 * 80 + 100 * 20, rel=1e-12)
+
+
+# --------------------------------------------------------------------------- limited viscosity
+def test_limited_viscosity_sharpens_the_symmetric_rusanov_scheme():
+    """With the source's viscosity in expansion too, MUSCL-type jumps (limited reconstructions)
+    remove most of the rarefaction's smearing: E1 0.078 -> 0.058 at 3 000 nodes."""
+    errors = {}
+    for viscosity in ("rusanov", "muscl"):
+        case, prep, result = run_in_memory("dambreak_channel", ["particles.count=3000", "time.output_interval=30",
+                                                                "nvm.alpha_expansion=1",
+                                                                f"nvm.viscosity={viscosity}"])
+        assert result.status == "completed", result.message
+        errors[viscosity] = reference_errors(case, prep.method, prep.state)["E1_axis"]
+        _volume_checks(prep, _initial_volume(case))
+    assert errors["muscl"] <= 0.85 * errors["rusanov"]

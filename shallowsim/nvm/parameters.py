@@ -10,6 +10,7 @@ class NVMParameters:
     #                                    flux g h^2/2, balanced over the bed) | source ((7.9) as printed)
     alpha: float = 1.0                 # Rusanov dissipation of Pi_IJ where nodes approach (the source: 0.5-2)
     alpha_expansion: float = 0.0       # ... where they recede (the source: = alpha); 0 keeps rarefactions sharp
+    viscosity: str = "rusanov"         # rusanov (node velocity jumps) | muscl (jumps of limited reconstructions)
     eps: float = 0.01                  # regularisation of 1/|x_I - x_J|, relative to the spacing
     interpolation: str = "laplace"     # laplace | sibson: natural-neighbour weights
     flux: str = "laplace"              # laplace (eta interpolated at the edge midpoint, (7.9)) | mean

@@ -154,8 +154,11 @@ class NVMSolver:
         eta = state.depth + state.bed
         cells = self.cells
         eps = self.params.eps * self.spacing
+        limited = self.params.viscosity == "muscl"
+        grad = self._limited_velocity_gradient(state, velocity) if limited else self._no_gradient
         force = _viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, state.position,
-                                velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps)
+                                velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps,
+                                grad, limited)
         if self.params.momentum == "compatible":
             mass = self.mass
             vertex_force = _vertex_forces(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, eta,
@@ -167,6 +170,35 @@ class NVMSolver:
         self._constrain_vectors(acc)
         self._prev_position = state.position.copy()
         return acc
+
+    _no_gradient = np.zeros((1, 2, 2))
+
+    def _limited_velocity_gradient(self, state, velocity) -> np.ndarray:
+        """(N, 2, 2) Green gradients of u_x and u_y, each scaled down (Barth-Jespersen) so that the
+        reconstruction at every edge midpoint of the node's cell stays within the range of the
+        node and its natural neighbours: no new extrema, hence no new oscillations."""
+        cells = self.cells
+        mids, owners = _edge_midpoints(cells.poly_start, cells.poly_vert, cells.x, cells.y)
+        edge = interpolate_fields(self.tri, mids, self._start_triangles(owners), velocity, self.mode)
+        grad = np.empty((state.n, 2, 2))
+        inner = cells.label >= 0
+        i, j = owners[inner], cells.label[inner]
+        offset = mids - state.position[owners]
+        for c in range(2):
+            grad[:, c] = _green(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, cells.area,
+                                np.ascontiguousarray(edge[:, c]))
+            q = velocity[:, c]
+            top, bottom = q.copy(), q.copy()
+            np.maximum.at(top, i, q[j])
+            np.minimum.at(bottom, i, q[j])
+            change = np.sum(grad[owners, c] * offset, axis=1)
+            room = np.where(change > 0, top[owners] - q[owners], bottom[owners] - q[owners])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                factor = np.where(np.abs(change) > 0, np.minimum(1.0, room / change), 1.0)
+            phi = np.ones(state.n)
+            np.minimum.at(phi, owners, np.maximum(factor, 0.0))
+            grad[:, c] *= phi[:, None]
+        return grad
 
     def gradient(self, values: np.ndarray) -> np.ndarray:
         """Green-theorem gradient on the Voronoi cells, (1/A_I) sum_e f~_e n_e s_e (SPEC §3).
@@ -344,8 +376,15 @@ def _vertex_forces(poly_owner, poly_vert, vert_index, vertices, eta, bed_at_vert
 
 
 @njit(cache=True, parallel=True)
-def _viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha, alpha_expansion, eps):
-    """Rusanov viscosity as an antisymmetric flux h_IJ Pi_IJ / 2 through each Voronoi edge (a force)."""
+def _viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha, alpha_expansion, eps,
+                    grad, limited):
+    """Rusanov viscosity as an antisymmetric flux h_IJ Pi_IJ / 2 through each Voronoi edge (a force).
+
+    With `limited`, the jump (u_I - u_J).r (r = x_I - x_J) loses the part a linear field explains,
+    minmod(r^T G_I r, r^T G_J r, jump) with G the limited velocity gradients: zero for a linear
+    velocity field, the full jump next to a flat side (a shock), never of the opposite sign
+    (MUSCL-type). The jump is symmetric in I and J, so the force stays antisymmetric.
+    """
     n = poly_start.shape[0] - 1
     out = np.zeros((n, 2))
     eps2 = eps * eps
@@ -363,7 +402,16 @@ def _viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alph
                 vr = (vel[i, 0] - vel[j, 0]) * rx + (vel[i, 1] - vel[j, 1]) * ry
                 lam = 0.5 * (ci + np.sqrt(g * depth[j]))
                 a = alpha if vr < 0.0 else alpha_expansion
-                pi_ij = -a * lam * vr / np.sqrt(rx * rx + ry * ry + eps2)
+                jump = vr
+                if limited:   # r^T G r at both ends
+                    gi = (rx * (grad[i, 0, 0] * rx + grad[i, 0, 1] * ry)
+                          + ry * (grad[i, 1, 0] * rx + grad[i, 1, 1] * ry))
+                    gj = (rx * (grad[j, 0, 0] * rx + grad[j, 0, 1] * ry)
+                          + ry * (grad[j, 1, 0] * rx + grad[j, 1, 1] * ry))
+                    # minmod of the two ends and the jump itself: a flat side (a shock) keeps it all
+                    if gi * gj > 0.0 and gi * vr > 0.0:
+                        jump = vr - np.sign(vr) * min(abs(gi), abs(gj), abs(vr))
+                pi_ij = -a * lam * jump / np.sqrt(rx * rx + ry * ry + eps2)
                 f = 0.25 * (depth[i] + depth[j]) * pi_ij
                 # outward normal times length of the counter-clockwise edge: (dy, -dx)
                 out[i, 0] -= f * (y[k1] - y[k])
