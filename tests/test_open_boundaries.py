@@ -144,3 +144,35 @@ def test_uniform_flow_on_a_slope_reaches_normal_depth(tmp_path):
     depth, discharge = state.depth[fluid], (state.depth * state.velocity[:, 0])[fluid]
     assert np.max(np.abs(depth / normal - 1.0)) <= 0.01   # measured 0.39 % (SPH's lattice sum alone: 0.17 %)
     assert np.max(np.abs(discharge / 0.5 - 1.0)) <= 0.01  # measured 0.37 %
+
+
+def test_open_edges_of_a_2d_channel(tmp_path):
+    """Inflow and outflow on the short edges of a 25 m x 1 m channel (written clockwise): particles
+    enter and leave by lanes, none crosses a wall, and the volume balance is round-off."""
+    text = """
+        name: channel_2d
+        method: sph
+        time: {end: 5.0, cfl: 0.4}
+        domain:
+          polygon: [[0, 0], [0, 1], [25, 1], [25, 0]]
+          boundaries:
+            - {edges: [0], kind: inflow, discharge: 4.42}
+            - {edges: [2], kind: outflow, depth: 2.0}
+        particles: {spacing: 0.25}
+        bed: {type: bump, center: 10, height: 0.2, half_width: 2}
+        initial: {free_surface: 2.0, velocity: [2.21, 0]}
+    """
+    path = tmp_path / "channel.yaml"
+    path.write_text(textwrap.dedent(text))
+    case = load_case(path, [])
+    initial_volume = simulation.prepare(case).state.total_volume
+    case, prep = _run(path)
+    state = prep.state
+    balance, flow = _balance(prep, initial_volume)
+    assert flow["particles_in"] > 50 and flow["particles_out"] > 50
+    assert abs(balance) <= 1e-12 * (initial_volume + flow["volume_in"])
+    assert flow["volume_in"] == pytest.approx(4.42 * 1.0 * 5.0, rel=0.02)
+    fluid = state.position[state.fluid]
+    assert np.all((fluid[:, 1] >= 0) & (fluid[:, 1] <= 1)) and np.all((fluid[:, 0] >= 0) & (fluid[:, 0] <= 25))
+    buffered = state.position[~state.fluid]
+    assert np.all((buffered[:, 0] < 0) | (buffered[:, 0] > 25))
