@@ -28,6 +28,7 @@ test-slow: setup
 bench: setup
 	$(BIN)/python benchmarks/bench_sph.py
 	$(BIN)/python benchmarks/bench_cases.py
+	$(BIN)/python benchmarks/bench_nvm.py
 
 validate: setup
 	$(BIN)/python benchmarks/validate.py --out validation
