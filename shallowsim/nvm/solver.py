@@ -61,7 +61,7 @@ class NVMSolver:
         if domain.dim != 2:
             raise CaseError("method: nvm needs a 2D domain (polygon or rectangle); use sph for a 1D interval")
         if any(kind != "wall" for kind in domain.edge_kinds):
-            raise CaseError("domain.boundaries: nvm handles walls only so far")
+            raise CaseError("domain.boundaries: nvm handles walls only so far; inflow and outflow edges run with method: sph")
         self.params = params
         self.domain = domain
         self.bed_field = bed
