@@ -10,7 +10,7 @@ import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import run_in_memory
+from conftest import run_case, run_in_memory
 
 from shallowsim import simulation
 from shallowsim.analysis import reference_errors
@@ -86,7 +86,7 @@ def test_lake_at_rest_over_a_submerged_2d_bump(tmp_path, layout, jitter):
 
 # --------------------------------------------------------------------------- dam breaks
 def test_channel_dam_break_against_stoker():
-    case, prep, result = run_in_memory("dambreak_channel", ["time.output_interval=30"])
+    case, prep, result, volume = run_case("dambreak_channel", ["time.output_interval=30"])
     assert result.status == "completed", result.message
     state = prep.state
     assert 9500 <= state.n <= 10500
@@ -94,12 +94,7 @@ def test_channel_dam_break_against_stoker():
     assert errors["E1_axis"] <= 0.05                       # measured 0.037
     assert errors["cross_channel_deviation"] <= 0.05       # measured 0.0034
     assert _inside(case, state)
-    _volume_checks(prep, _initial_volume(case))
-
-
-def _initial_volume(case):
-    prepared = simulation.prepare(case)
-    return prepared.state.total_volume
+    _volume_checks(prep, volume)
 
 
 @pytest.mark.parametrize("name, tolerance", [("channel_converging", 0.02),        # measured 0.0087
@@ -107,7 +102,7 @@ def _initial_volume(case):
                                              ("channel_contraction_slight", 0.06)])  # measured 0.039
 def test_channels_symmetric_and_conservative(name, tolerance):
     """Channels symmetric about y = 0: the depth at (x, y) and (x, -y) agree, volume is exact."""
-    case, prep, result = run_in_memory(name, ["time.end=10", "time.output_interval=10"])
+    case, prep, result, volume = run_case(name, ["time.end=10", "time.output_interval=10"])
     assert result.status == "completed", result.message
     state = prep.state
     x = np.linspace(10.0, case.domain.bounds[1][0] - 10.0, 400)
@@ -119,19 +114,19 @@ def test_channels_symmetric_and_conservative(name, tolerance):
     amplitude = np.ptp(prep.method.sample_depth(state, np.column_stack([x, 0 * x])))
     assert max(spread) <= tolerance * amplitude   # the lattice itself is not exactly mirror-symmetric
     assert _inside(case, state)
-    _volume_checks(prep, _initial_volume(case))
+    _volume_checks(prep, volume)
 
 
 def test_sudden_contraction_completes_inside_the_domain():
     """The non-convex step from 80 m to 20 m: visibility-restricted neighbours, no node escapes."""
-    case, prep, result = run_in_memory("channel_contraction_sudden")
+    case, prep, result, volume = run_case("channel_contraction_sudden")
     assert result.status == "completed", result.message
     state = prep.state
     assert _inside(case, state)
     # nothing sits in the two dry corners beyond the step
     x, y = state.position.T
     assert not np.any((x > 100 + 1e-9) & (np.abs(y) > 10 + 1e-9))
-    _volume_checks(prep, _initial_volume(case))
+    _volume_checks(prep, volume)
     # the wave entered the narrow part
     assert prep.method.sample_depth(state, np.array([[110.0, 0.0]]))[0] > 0.955
 
@@ -242,10 +237,10 @@ def test_limited_viscosity_sharpens_the_symmetric_rusanov_scheme():
     remove most of the rarefaction's smearing: E1 0.078 -> 0.058 at 3 000 nodes."""
     errors = {}
     for viscosity in ("rusanov", "muscl"):
-        case, prep, result = run_in_memory("dambreak_channel", ["particles.count=3000", "time.output_interval=30",
+        case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "time.output_interval=30",
                                                                 "nvm.alpha_expansion=1",
                                                                 f"nvm.viscosity={viscosity}"])
         assert result.status == "completed", result.message
         errors[viscosity] = reference_errors(case, prep.method, prep.state)["E1_axis"]
-        _volume_checks(prep, _initial_volume(case))
+        _volume_checks(prep, volume)
     assert errors["muscl"] <= 0.85 * errors["rusanov"]

@@ -3,7 +3,7 @@ import textwrap
 
 import numpy as np
 import pytest
-from conftest import run_in_memory
+from conftest import run_case
 
 from shallowsim import reference, simulation
 from shallowsim.analysis import bump_params
@@ -29,9 +29,10 @@ def _balance(prep, initial_volume):
 
 
 def _run(name, overrides=()):
-    case, prep, result = run_in_memory(name, list(overrides))
+    """(case, prepared, initial volume) of a completed in-memory run."""
+    case, prep, result, initial_volume = run_case(name, list(overrides))
     assert result.status == "completed", result.message
-    return case, prep
+    return case, prep, initial_volume
 
 
 @pytest.mark.parametrize("name, end, depth_tolerance", [
@@ -39,9 +40,7 @@ def _run(name, overrides=()):
     ("bump_transcritical", 60, 0.01),     # measured 0.0037
 ])
 def test_bump_steady_states(name, end, depth_tolerance):
-    case = load_case(f"cases/{name}.yaml", [f"time.end={end}", f"time.output_interval={end}"])
-    initial_volume = simulation.prepare(case).state.total_volume
-    case, prep = _run(name, [f"time.end={end}", f"time.output_interval={end}"])
+    case, prep, initial_volume = _run(name, [f"time.end={end}", f"time.output_interval={end}"])
     x, depth, discharge, exact = _steady_profile(case, prep)
     q = exact.discharge
     assert np.max(np.abs(discharge - q)) <= 0.02 * q            # measured 0.7 % / 1.2 %
@@ -87,9 +86,7 @@ def test_hydrograph_delivers_its_volume(tmp_path):
         "depth: 1.0}\n    particles", "depth: free}\n    particles")
     path = tmp_path / "wave.yaml"
     path.write_text(textwrap.dedent(text))
-    case = load_case(path, [])
-    initial_volume = simulation.prepare(case).state.total_volume
-    case, prep = _run(path)
+    case, prep, initial_volume = _run(path)
     balance, flow = _balance(prep, initial_volume)
     assert flow["volume_in"] == pytest.approx(0.5 * 10 * 1.0 + 10 * 1.0, rel=0.01)
     assert abs(balance) <= 1e-12 * (initial_volume + flow["volume_in"])
@@ -99,7 +96,7 @@ def test_hydrograph_delivers_its_volume(tmp_path):
 @pytest.mark.slow
 def test_bump_shock_jump_position():
     """The 200 s run to the steady jump (make test-slow): measured at 11.82 m against 11.666 m, L1 0.55 %."""
-    case, prep = _run("bump_shock")
+    case, prep, _ = _run("bump_shock")
     x, depth, discharge, exact = _steady_profile(case, prep)
     assert np.sum(np.abs(depth - exact.depth)) / np.sum(exact.depth) <= 0.01
     after = (x > 10.5) & (x < 20.0)
@@ -138,7 +135,7 @@ def test_uniform_flow_on_a_slope_reaches_normal_depth(tmp_path):
     normal = reference.normal_depth(0.5, 0.05, 0.002)
     path = tmp_path / "normal.yaml"
     path.write_text(textwrap.dedent(NORMAL_FLOW.replace("DEPTH", f"{normal:.6f}")))
-    case, prep = _run(path)
+    case, prep, _ = _run(path)
     state = prep.state
     fluid = state.fluid
     depth, discharge = state.depth[fluid], (state.depth * state.velocity[:, 0])[fluid]
@@ -164,9 +161,7 @@ def test_open_edges_of_a_2d_channel(tmp_path):
     """
     path = tmp_path / "channel.yaml"
     path.write_text(textwrap.dedent(text))
-    case = load_case(path, [])
-    initial_volume = simulation.prepare(case).state.total_volume
-    case, prep = _run(path)
+    case, prep, initial_volume = _run(path)
     state = prep.state
     balance, flow = _balance(prep, initial_volume)
     assert flow["particles_in"] > 50 and flow["particles_out"] > 50

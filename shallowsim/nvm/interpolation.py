@@ -289,6 +289,13 @@ def _edge_weights(points, a, b, px, py, out_idx, out_w):
     return 2
 
 
+@njit(cache=True)
+def _scratch():
+    """Per-chunk buffers of weights_at: neighbour ids, weights, integer and float workspace."""
+    return (np.empty(MAXC + 2, dtype=np.int64), np.empty(MAXC + 2),
+            np.empty(5 * (MAXC + 2), dtype=np.int64), np.empty(4 * (MAXC + 2)))
+
+
 @njit(cache=True, parallel=True)
 def interpolate(points, simplices, neighbors, centre, radius2, query, start, values, mode, out):
     """out[q] = sum_K phi_K(query[q]) values[K]; returns the number of points that failed (0)."""
@@ -296,10 +303,7 @@ def interpolate(points, simplices, neighbors, centre, radius2, query, start, val
     nq = query.shape[0]
     chunk = 64
     for c in prange((nq + chunk - 1) // chunk):
-        idx = np.empty(MAXC + 2, dtype=np.int64)
-        w = np.empty(MAXC + 2)
-        iscr = np.empty(5 * (MAXC + 2), dtype=np.int64)
-        fscr = np.empty(4 * (MAXC + 2))
+        idx, w, iscr, fscr = _scratch()
         for q in range(c * chunk, min(nq, (c + 1) * chunk)):
             n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q],
                            mode, idx, w, iscr, fscr)
@@ -341,10 +345,7 @@ def _weights_pass(points, simplices, neighbors, centre, radius2, query, start, m
     nq = query.shape[0]
     chunk = 64
     for c in prange((nq + chunk - 1) // chunk):
-        idx = np.empty(MAXC + 2, dtype=np.int64)
-        w = np.empty(MAXC + 2)
-        iscr = np.empty(5 * (MAXC + 2), dtype=np.int64)
-        fscr = np.empty(4 * (MAXC + 2))
+        idx, w, iscr, fscr = _scratch()
         for q in range(c * chunk, min(nq, (c + 1) * chunk)):
             n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q],
                            mode, idx, w, iscr, fscr)

@@ -117,17 +117,23 @@ def _vertex_kinds(vertices, domain_vertices, tol):
 
 
 @njit(cache=True)
+def _polygon_area(p, poly_vert, vert_index, vertices):
+    """Signed (shoelace) area of mass-cell polygon p."""
+    s, e = poly_vert[p], poly_vert[p + 1]
+    a = 0.0
+    for k in range(s, e):
+        k1 = k + 1 if k + 1 < e else s
+        i, j = vert_index[k], vert_index[k1]
+        a += vertices[i, 0] * vertices[j, 1] - vertices[j, 0] * vertices[i, 1]
+    return 0.5 * a
+
+
+@njit(cache=True)
 def _polygon_areas(poly_vert, vert_index, vertices):
     n = poly_vert.shape[0] - 1
     out = np.empty(n)
     for p in range(n):
-        s, e = poly_vert[p], poly_vert[p + 1]
-        a = 0.0
-        for k in range(s, e):
-            k1 = k + 1 if k + 1 < e else s
-            i, j = vert_index[k], vert_index[k1]
-            a += vertices[i, 0] * vertices[j, 1] - vertices[j, 0] * vertices[i, 1]
-        out[p] = 0.5 * a
+        out[p] = _polygon_area(p, poly_vert, vert_index, vertices)
     return out
 
 
@@ -159,12 +165,7 @@ def _count_bad(poly_vert, vert_index, vertices, reference_area):
     bad = 0
     for p in prange(n):
         s, e = poly_vert[p], poly_vert[p + 1]
-        a = 0.0
-        for k in range(s, e):
-            k1 = k + 1 if k + 1 < e else s
-            i, j = vert_index[k], vert_index[k1]
-            a += vertices[i, 0] * vertices[j, 1] - vertices[j, 0] * vertices[i, 1]
-        a *= 0.5
+        a = _polygon_area(p, poly_vert, vert_index, vertices)
         if a <= 0.05 * reference_area[p] or _self_intersecting(vert_index[s:e], vertices):
             bad += 1
     return bad
