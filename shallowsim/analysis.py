@@ -11,7 +11,8 @@ Every reference also gives the norms of the depth error e = h - h_ref on its sam
 (issue 5), weighted by the samples' share of the line, ray or particle area:
 L1 = sum w |e|, L2 = sqrt(sum w e^2), Linf = max |e| (metres), with sum w = 1:
 
-* stoker, ritter: the axis over the E1 window;
+* stoker, ritter: the axis over the E1 window, and the total variation of the depth there
+  (TV_axis; TV_reference is the exact profile's, h_L - h_R since it is monotone);
 * lake_at_rest: the free surface against the level at the particles (weights: particle areas);
 * radial: 8 rays from the column's centre to 0.95 of the nearest wall against the 1D radial
   solution, with E1 = sum int |h - h_ref| dr / sum int |h_ref - h_outside| dr and the rays'
@@ -108,7 +109,11 @@ def reference_errors(case, solver, state) -> dict:
     w_lo, w_hi = dambreak_window(ref.kind, ref.params, case.g, t)
     x = np.linspace(w_lo, w_hi, 4001)           # the E1 samples
     h = sample_fn(np.column_stack([x, np.full(len(x), y_axis)]))
-    out.update(norms(h - dambreak_solution(ref.kind, ref.params, case.g, t, x).depth, trapezoid_weights(x)))
+    exact = dambreak_solution(ref.kind, ref.params, case.g, t, x).depth
+    out.update(norms(h - exact, trapezoid_weights(x)))
+    # total variation on the axis: above the exact profile's, by twice the amplitude of any wiggle
+    out["TV_axis"] = float(np.sum(np.abs(np.diff(h))))
+    out["TV_reference"] = float(np.sum(np.abs(np.diff(exact))))
     return out
 
 

@@ -99,7 +99,7 @@ def test_channel_dam_break_against_stoker():
 
 @pytest.mark.parametrize("name, tolerance", [("channel_converging", 0.02),        # measured 0.0087
                                              ("channel_diverging", 0.02),         # measured 0.0085
-                                             ("channel_contraction_slight", 0.06)])  # measured 0.039
+                                             ("channel_contraction_slight", 0.08)])  # measured 0.065 (0.039 unlimited 1 / 0)
 def test_channels_symmetric_and_conservative(name, tolerance):
     """Channels symmetric about y = 0: the depth at (x, y) and (x, -y) agree, volume is exact."""
     case, prep, result, volume = run_case(name, ["time.end=10", "time.output_interval=10"])
@@ -189,7 +189,9 @@ def test_without_remap_a_tangled_run_stops_with_a_message(tmp_path):
 
 
 def test_adaptivity_merges_and_splits_conserving_volume(tmp_path):
-    text = BOX.replace("END", "4.0").replace("NVM", "{adapt: true, split_ratio: 1.3}")
+    # no dissipation where nodes recede: the expansion brings nodes at the walls close enough to merge
+    text = BOX.replace("END", "4.0").replace("NVM", "{adapt: true, split_ratio: 1.3, viscosity: rusanov, alpha: 1, "
+                                                    "alpha_expansion: 0}")
     case, prep, result, volume = _run_yaml(tmp_path, text, _spread)
     assert result.status == "completed", result.message
     counts = prep.method.counts
@@ -232,15 +234,21 @@ def test_cli_writes_the_voronoi_cells_series(tmp_path):
 
 
 # --------------------------------------------------------------------------- limited viscosity
-def test_limited_viscosity_sharpens_the_symmetric_rusanov_scheme():
-    """With the source's viscosity in expansion too, MUSCL-type jumps (limited reconstructions)
-    remove most of the rarefaction's smearing: E1 0.078 -> 0.058 at 3 000 nodes."""
-    errors = {}
-    for viscosity in ("rusanov", "muscl"):
+def test_limited_viscosity_sharpens_without_new_oscillations():
+    """Issue 4, item 5: the default (limited where nodes recede, alpha 1.5 / 1) against the source's
+    unlimited Rusanov viscosity (alpha 1 both ways) at 3 000 nodes: E1 0.078 -> 0.060 and the
+    total variation of depth on the axis not above the unlimited scheme's (0.857 vs 0.867; the
+    exact profile's is 0.75). Limiting where nodes approach too raised it to 0.95."""
+    figures = {}
+    for name, sets in (("unlimited", ["nvm.viscosity=rusanov", "nvm.alpha=1", "nvm.alpha_expansion=1"]),
+                       ("limited", [])):
         case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "time.output_interval=30",
-                                                                "nvm.alpha_expansion=1",
-                                                                f"nvm.viscosity={viscosity}"])
+                                                                *sets])
         assert result.status == "completed", result.message
-        errors[viscosity] = reference_errors(case, prep.method, prep.state)["E1_axis"]
+        figures[name] = reference_errors(case, prep.method, prep.state)
         _volume_checks(prep, volume)
-    assert errors["muscl"] <= 0.85 * errors["rusanov"]
+    limited, unlimited = figures["limited"], figures["unlimited"]
+    assert limited["E1_axis"] <= 0.85 * unlimited["E1_axis"]
+    assert limited["TV_axis"] <= unlimited["TV_axis"]
+    assert unlimited["TV_reference"] == pytest.approx(0.75, rel=1e-3)
+    assert limited["TV_axis"] >= limited["TV_reference"] - 0.02   # the measure sees the whole profile

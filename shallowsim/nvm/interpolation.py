@@ -320,8 +320,11 @@ def interpolate(points, simplices, neighbors, centre, radius2, query, start, val
     return failed
 
 
-def interpolate_fields(tri, query, start_triangles, values, mode=LAPLACE):
-    """Natural-neighbour interpolation of nodal `values` (N,) or (N, k) at `query` (M, 2)."""
+def interpolate_fields(tri, query, start_triangles, values, mode=LAPLACE, outside_ok=False):
+    """Natural-neighbour interpolation of nodal `values` (N,) or (N, k) at `query` (M, 2).
+
+    A point outside the triangulation raises, or with `outside_ok` gets NaN.
+    """
     vals = np.asarray(values, dtype=float)
     flat = vals.ndim == 1
     vals2 = np.ascontiguousarray(vals.reshape(len(vals), -1))
@@ -329,7 +332,7 @@ def interpolate_fields(tri, query, start_triangles, values, mode=LAPLACE):
     failed = interpolate(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2,
                          np.ascontiguousarray(query, dtype=float), np.ascontiguousarray(start_triangles),
                          vals2, mode, out)
-    if failed:
+    if failed and not outside_ok:
         bad = np.nonzero(~np.isfinite(out[:, 0]))[0]
         q = query[bad[0]]
         raise RuntimeError(f"natural-neighbour interpolation failed at {failed} point(s), "
@@ -416,3 +419,19 @@ def weights(tri, query, start_triangles, mode=LAPLACE) -> Weights:
     _weights_pass(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start, mode,
                   offsets, index, weight, True)
     return Weights(offsets, index, weight, tri.n)
+
+
+def merge_weights(n_points: int, *parts, n_nodes: int) -> Weights:
+    """One Weights over n_points from parts (points, offsets, index, weight), each covering some points."""
+    counts = np.zeros(n_points, dtype=np.int64)
+    for points, offsets, _, _ in parts:
+        counts[points] = np.diff(offsets)
+    merged = np.concatenate([[0], np.cumsum(counts)])
+    index = np.empty(merged[-1], dtype=np.int64)
+    weight = np.empty(merged[-1])
+    for points, offsets, idx, w in parts:
+        sizes = np.diff(offsets)
+        target = np.repeat(merged[points], sizes) + (np.arange(offsets[-1]) - np.repeat(offsets[:-1], sizes))
+        index[target] = idx
+        weight[target] = w
+    return Weights(merged, index, weight, n_nodes)

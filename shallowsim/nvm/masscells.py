@@ -7,6 +7,11 @@ displacement, vertices on a wall slide along it and domain corners stay put.
 The depth of node I is V_I / A_I with V_I fixed: no continuity equation is
 discretised and the volume is conserved exactly.
 
+Dry land has no cells: the cells of dry nodes are dropped at t = 0 (`restrict`), and the
+vertices they shared with wet cells form the wet edge (`free`). A wet-edge vertex moves with
+the mean displacement of the nodes whose cells it bounds, so the edge travels with the water
+at the front.
+
 When a cell inverts, self-intersects or degenerates, the volumes are remapped
 conservatively onto the current Voronoi cells: each old cell hands its volume to
 the new cells in proportion to the area they share with it (polygon overlay), so
@@ -35,6 +40,8 @@ class MassCells:
     vert_index: np.ndarray
     hint_node: np.ndarray     # (V,) a node near each vertex (start of the interpolation walk)
     reference_area: np.ndarray  # (P,) polygon areas when the cells were (re)built
+    free: np.ndarray | None = None  # (V,) True on the wet edge (vertices bounding dry land)
+    _free_csr: tuple | None = None  # free_vertex_weights(), fixed while the cells keep their topology
 
     @classmethod
     def from_voronoi(cls, cells: VoronoiCells, domain_vertices: np.ndarray, spacing: float) -> "MassCells":
@@ -65,6 +72,64 @@ class MassCells:
         mc = cls(vertices, kind, poly_owner, poly_vert, vert_index, hint, np.zeros(len(poly_owner)))
         mc.reference_area = mc.polygon_areas()
         return mc
+
+    def restrict(self, wet: np.ndarray) -> "MassCells":
+        """The cells of the `wet` nodes only, renumbered; vertices they shared with dry cells are free."""
+        keep = wet[self.poly_owner]
+        sizes = np.diff(self.poly_vert)
+        used_by_dry = np.zeros(len(self.vertices), dtype=bool)
+        used_by_dry[self.vert_index[np.repeat(~keep, sizes)]] = True
+        corners = self.vert_index[np.repeat(keep, sizes)]
+        used = np.zeros(len(self.vertices), dtype=bool)
+        used[corners] = True
+        new_vertex = np.cumsum(used) - 1
+        new_node = np.cumsum(wet) - 1
+        mc = MassCells(self.vertices[used].copy(), self.kind[used].copy(), new_node[self.poly_owner[keep]],
+                       np.concatenate([[0], np.cumsum(sizes[keep])]), new_vertex[corners],
+                       np.zeros(int(used.sum()), dtype=np.int64), self.reference_area[keep].copy(),
+                       used_by_dry[used])
+        owner_of = np.repeat(mc.poly_owner, np.diff(mc.poly_vert))
+        mc.hint_node[mc.vert_index] = owner_of      # a wet node whose cell has the vertex
+        return mc
+
+    def free_vertex_weights(self):
+        """CSR (offsets, nodes, weights) of the free vertices: the mean of the nodes whose cells they bound."""
+        if self._free_csr is None:
+            self._free_csr = self._free_vertex_csr()
+        return self._free_csr
+
+    def _free_vertex_csr(self):
+        free = np.nonzero(self.free)[0] if self.free is not None else np.empty(0, dtype=np.int64)
+        owner_of = np.repeat(self.poly_owner, np.diff(self.poly_vert))
+        pairs = np.unique(np.column_stack([self.vert_index, owner_of]), axis=0)
+        pairs = pairs[np.isin(pairs[:, 0], free)]          # sorted by vertex
+        counts = np.bincount(pairs[:, 0], minlength=len(self.vertices))[free]
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        return free, offsets, pairs[:, 1], 1.0 / np.repeat(counts, counts)
+
+    def owner_at(self, points: np.ndarray) -> np.ndarray:
+        """The node whose cell contains each point, -1 if none (a bucket grid of the cells' bounding boxes)."""
+        points = np.ascontiguousarray(points, dtype=float)
+        corners = self.vertices[self.vert_index]
+        starts = self.poly_vert[:-1]
+        lo = np.minimum.reduceat(corners, starts, axis=0)
+        hi = np.maximum.reduceat(corners, starts, axis=0)
+        size = max(float(np.median(np.max(hi - lo, axis=1))), 1e-300)
+        origin = np.min(lo, axis=0)
+        i0 = np.floor((lo - origin) / size).astype(np.int64)
+        i1 = np.floor((hi - origin) / size).astype(np.int64)
+        n_bucket = i1.max(axis=0) + 1
+        span = i1 - i0 + 1
+        count = span[:, 0] * span[:, 1]
+        poly = np.repeat(np.arange(len(lo)), count)
+        local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+        bx = i0[poly, 0] + local % span[poly, 0]
+        by = i0[poly, 1] + local // span[poly, 0]
+        bucket = bx * n_bucket[1] + by
+        order = np.argsort(bucket, kind="stable")
+        first = np.searchsorted(bucket[order], np.arange(n_bucket[0] * n_bucket[1] + 1))
+        return _owner_at(points, origin, size, n_bucket, first, poly[order], self.poly_vert, self.vert_index,
+                         self.vertices, self.poly_owner)
 
     def polygon_areas(self) -> np.ndarray:
         return _polygon_areas(self.poly_vert, self.vert_index, self.vertices)
@@ -134,6 +199,32 @@ def _polygon_areas(poly_vert, vert_index, vertices):
     out = np.empty(n)
     for p in range(n):
         out[p] = _polygon_area(p, poly_vert, vert_index, vertices)
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _owner_at(points, origin, size, n_bucket, first, bucket_poly, poly_vert, vert_index, vertices, poly_owner):
+    out = np.full(points.shape[0], -1, dtype=np.int64)
+    for q in prange(points.shape[0]):
+        px, py = points[q, 0], points[q, 1]
+        bx = int(np.floor((px - origin[0]) / size))
+        by = int(np.floor((py - origin[1]) / size))
+        if bx < 0 or by < 0 or bx >= n_bucket[0] or by >= n_bucket[1]:
+            continue
+        b = bx * n_bucket[1] + by
+        for a in range(first[b], first[b + 1]):
+            p = bucket_poly[a]
+            inside = False      # even-odd crossing rule
+            s, e = poly_vert[p], poly_vert[p + 1]
+            for k in range(s, e):
+                k1 = k + 1 if k + 1 < e else s
+                ax, ay = vertices[vert_index[k], 0], vertices[vert_index[k], 1]
+                bx_, by_ = vertices[vert_index[k1], 0], vertices[vert_index[k1], 1]
+                if (ay > py) != (by_ > py) and px < ax + (py - ay) * (bx_ - ax) / (by_ - ay):
+                    inside = not inside
+            if inside:
+                out[q] = poly_owner[p]
+                break
     return out
 
 

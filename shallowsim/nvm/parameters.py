@@ -8,9 +8,9 @@ from dataclasses import dataclass
 class NVMParameters:
     momentum: str = "compatible"       # compatible (mass-cell pressure, variational) | conservative (Voronoi
     #                                    flux g h^2/2, balanced over the bed) | source ((7.9) as printed)
-    alpha: float = 1.0                 # Rusanov dissipation of Pi_IJ where nodes approach (the source: 0.5-2)
-    alpha_expansion: float = 0.0       # ... where they recede (the source: = alpha); 0 keeps rarefactions sharp
-    viscosity: str = "rusanov"         # rusanov (node velocity jumps) | muscl (jumps of limited reconstructions)
+    alpha: float = 1.5                 # Rusanov dissipation of Pi_IJ where nodes approach (the source: 0.5-2)
+    alpha_expansion: float = 1.0       # ... where they recede (the source: = alpha)
+    viscosity: str = "muscl"           # muscl (receding jumps of limited reconstructions) | rusanov (node jumps)
     eps: float = 0.01                  # regularisation of 1/|x_I - x_J|, relative to the spacing
     interpolation: str = "laplace"     # laplace | sibson: natural-neighbour weights
     flux: str = "laplace"              # laplace (eta interpolated at the edge midpoint, (7.9)) | mean
@@ -24,4 +24,4 @@ class NVMParameters:
 
 
 #: the source's own scheme (chapters 6-7): `nvm: {preset: source}`
-SOURCE_PRESET = dict(momentum="source", alpha=0.5, alpha_expansion=0.5)
+SOURCE_PRESET = dict(momentum="source", alpha=0.5, alpha_expansion=0.5, viscosity="rusanov")

@@ -27,12 +27,25 @@ Each evaluation:
    eta~ at the edge midpoint by natural-neighbour interpolation (or the mean).
 
    Both add the Rusanov viscosity Pi_IJ = -alpha lambda_IJ u_IJ.r_IJ / sqrt(r^2 + eps^2)
-   on the Voronoi edges (alpha where nodes approach, alpha_expansion where they recede).
+   on the Voronoi edges (alpha where nodes approach, alpha_expansion where they recede); with
+   `viscosity: muscl` (default) the receding jumps are those of limited reconstructions.
 
 Walls: nodes are seeded on every wall; wall nodes slide along it (the normal
 velocity and acceleration are removed) and corner nodes stay. The nodes then
 cover the domain, interpolation is exact for linear fields up to the walls, and
 wall edges close the Green-theorem contour exactly.
+
+Dry land (SPEC §1 wet-dry, issue 4): dry land has neither nodes nor mass cells. The nodes
+are seeded over the whole domain, their Voronoi cells become the mass cells, then the dry
+nodes and their cells are dropped; the vertices the wet cells shared with them form the
+wet edge. A wet-edge vertex moves with the mean displacement of the nodes whose cells it
+bounds and feels the pressure of those cells only (the dry side pushes back with nothing),
+so the edge is driven outward by the water behind it and the front cells thin as they
+stretch; depths stay V/A > 0 and no node has zero volume. The water's pressure on a vertex
+above its free surface is zero ((eta - z)^2 is taken for eta > z only). The Voronoi cells of
+nodes at the edge reach over dry land: they carry no water, and the viscous coupling through
+their edges is limited to 2 |x_I - x_J| of edge length. Remaps and adaptivity are off with a
+wet edge (a tangled mass cell stops the run).
 """
 from __future__ import annotations
 
@@ -44,7 +57,7 @@ from ..case import CaseError
 from ..geometry import Domain
 from ..state import ParticleState
 from . import geometry as geo
-from .interpolation import LAPLACE, SIBSON, interpolate_fields, weights
+from .interpolation import LAPLACE, SIBSON, interpolate_fields, merge_weights, weights
 from .masscells import MassCells, remap_volumes
 from .parameters import NVMParameters
 from .seeding import boundary_nodes, interior_lattice
@@ -77,6 +90,7 @@ class NVMSolver:
         self.mass: MassCells | None = None
         self.vertex_weights = None
         self.node_kind = np.empty(0, dtype=np.int64)
+        self.wet_edge = False       # dry land in the domain: the mass cells end at a wet edge
         self.counts = {"remaps": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0}
         self._prev_position = None
 
@@ -90,24 +104,41 @@ class NVMSolver:
         pos = np.ascontiguousarray(np.concatenate([bpos, inner]))
         kind = np.concatenate([np.where(bcorner, CORNER_NODE, bedge), np.full(len(inner), INTERIOR_NODE)])
         depth = case.initial.depth_at(pos, case.bed)
-        if np.any(depth <= 0):
-            raise CaseError("initial: nvm needs water everywhere (dry areas are not supported yet); "
-                            f"{int(np.sum(depth <= 0))} node(s) are dry")
-        n = len(pos)
+        wet = depth > 0
+        if not np.any(wet):
+            raise CaseError("initial: no water in the domain (every node is dry)")
         self.node_kind = kind.astype(np.int64)
+        if not np.all(wet):
+            self._cut_dry_land(pos, wet)
+            pos, depth = np.ascontiguousarray(pos[wet]), depth[wet]
+        n = len(pos)
         self.corner_position = pos.copy()
         velocity = np.tile(case.initial.velocity, (n, 1))
         self._constrain_vectors(velocity)
         return ParticleState(2, pos, velocity, np.zeros(n), depth.copy(), case.bed(pos), np.arange(n), g=case.g)
+
+    def _cut_dry_land(self, pos: np.ndarray, wet: np.ndarray) -> None:
+        """Mass cells of the wet nodes only: the Voronoi cells of all seeded nodes, dry ones dropped."""
+        if self.params.momentum != "compatible":
+            raise CaseError(f"nvm.momentum: dry areas need the compatible form, got {self.params.momentum}")
+        if self.params.adapt:
+            raise CaseError("nvm.adapt: not available with dry areas (the wet edge is not remapped)")
+        tri = geo.triangulate(np.ascontiguousarray(pos), self.domain, self.convex)
+        cells = geo.voronoi_cells(tri, self.packed, self.spacing)
+        self.mass = MassCells.from_voronoi(cells, self.domain.vertices, self.spacing).restrict(wet)
+        self.node_kind = self.node_kind[wet]
+        self.wet_edge = True
 
     def initialise(self, state) -> None:
         """Voronoi cells of the seeded nodes become the mass cells: V_I = h_I A_I."""
         if len(self.node_kind) != state.n:   # a state not made by seed(): every node interior
             self.node_kind = np.full(state.n, INTERIOR_NODE, dtype=np.int64)
             self.corner_position = state.position.copy()
+            self.mass, self.wet_edge = None, False
         state.boundary = (self.node_kind != INTERIOR_NODE).astype(np.int8)
         self._geometry(state)
-        self.mass = MassCells.from_voronoi(self.cells, self.domain.vertices, self.spacing)
+        if not self.wet_edge:
+            self.mass = MassCells.from_voronoi(self.cells, self.domain.vertices, self.spacing)
         state.volume[:] = state.depth * self.mass.node_areas(state.n)
         self._update_depth(state)
         self._prev_position = state.position.copy()
@@ -132,8 +163,17 @@ class NVMSolver:
         """h = V / mass-cell area, the bed under the nodes, and the weights that carry the vertices."""
         state.depth = state.volume / self.mass.node_areas(state.n)
         state.bed = self.bed_field(state.position)
-        self.vertex_weights = weights(self.tri, self.mass.vertices, self._start_triangles(self.mass.hint_node),
-                                      self.mode)
+        mass = self.mass
+        if not self.wet_edge:
+            self.vertex_weights = weights(self.tri, mass.vertices, self._start_triangles(mass.hint_node), self.mode)
+            return
+        inner = np.nonzero(~mass.free)[0]
+        inner_weights = weights(self.tri, mass.vertices[inner], self._start_triangles(mass.hint_node[inner]),
+                                self.mode)
+        free, free_offsets, free_nodes, free_mean = mass.free_vertex_weights()
+        self.vertex_weights = merge_weights(len(mass.vertices),
+                                            (inner, inner_weights.offsets, inner_weights.index, inner_weights.weight),
+                                            (free, free_offsets, free_nodes, free_mean), n_nodes=state.n)
 
     def _remap(self, state) -> None:
         """Volumes onto the current Voronoi cells, conservatively; they become the new mass cells."""
@@ -148,7 +188,7 @@ class NVMSolver:
         if np.any(displacement):   # with the weights of the configuration the nodes moved from
             self.mass.move(self.vertex_weights.apply(displacement), self.domain.vertices)
         self._geometry(state)
-        if self.params.remap and self.mass.distorted():
+        if self.params.remap and not self.wet_edge and self.mass.distorted():
             self._remap(state)
         self._update_depth(state)
         eta = state.depth + state.bed
@@ -158,7 +198,7 @@ class NVMSolver:
         grad = self._limited_velocity_gradient(state, velocity) if limited else self._no_gradient
         force = _viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, state.position,
                                 velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps,
-                                grad, limited)
+                                grad, limited, 2.0 if self.wet_edge else np.inf)
         if self.params.momentum == "compatible":
             mass = self.mass
             vertex_force = _vertex_forces(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, eta,
@@ -174,31 +214,9 @@ class NVMSolver:
     _no_gradient = np.zeros((1, 2, 2))
 
     def _limited_velocity_gradient(self, state, velocity) -> np.ndarray:
-        """(N, 2, 2) Green gradients of u_x and u_y, each scaled down (Barth-Jespersen) so that the
-        reconstruction at every edge midpoint of the node's cell stays within the range of the
-        node and its natural neighbours: no new extrema, hence no new oscillations."""
+        """(N, 2, 2) limited gradients of u_x and u_y (see _limited_gradients)."""
         cells = self.cells
-        mids, owners = _edge_midpoints(cells.poly_start, cells.poly_vert, cells.x, cells.y)
-        edge = interpolate_fields(self.tri, mids, self._start_triangles(owners), velocity, self.mode)
-        grad = np.empty((state.n, 2, 2))
-        inner = cells.label >= 0
-        i, j = owners[inner], cells.label[inner]
-        offset = mids - state.position[owners]
-        for c in range(2):
-            grad[:, c] = _green(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, cells.area,
-                                np.ascontiguousarray(edge[:, c]))
-            q = velocity[:, c]
-            top, bottom = q.copy(), q.copy()
-            np.maximum.at(top, i, q[j])
-            np.minimum.at(bottom, i, q[j])
-            change = np.sum(grad[owners, c] * offset, axis=1)
-            room = np.where(change > 0, top[owners] - q[owners], bottom[owners] - q[owners])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                factor = np.where(np.abs(change) > 0, np.minimum(1.0, room / change), 1.0)
-            phi = np.ones(state.n)
-            np.minimum.at(phi, owners, np.maximum(factor, 0.0))
-            grad[:, c] *= phi[:, None]
-        return grad
+        return _limited_gradients(cells.poly_start, cells.poly_vert, cells.label, state.position, velocity)
 
     def gradient(self, values: np.ndarray) -> np.ndarray:
         """Green-theorem gradient on the Voronoi cells, (1/A_I) sum_e f~_e n_e s_e (SPEC §3).
@@ -251,10 +269,11 @@ class NVMSolver:
         return cfl * float(np.sqrt(np.min(self.cells.area))) / float(np.max(signal))
 
     def check(self, state) -> str | None:
-        if not self.params.remap:
+        if not self.params.remap or self.wet_edge:
             bad = self.mass.distorted()
             if bad:
-                return f"{bad} mass cell(s) inverted or tangled (nvm.remap is off)"
+                why = "dry areas: the wet edge is not remapped" if self.wet_edge else "nvm.remap is off"
+                return f"{bad} mass cell(s) inverted or tangled ({why})"
         return None
 
     # ------------------------------------------------------------------ adaptivity (SPEC §3, 6.5)
@@ -266,7 +285,7 @@ class NVMSolver:
         the farthest neighbour. Only interior nodes adapt. The volumes are then remapped onto
         the new Voronoi cells, which conserves the total exactly. Returns True when nodes changed.
         """
-        if not self.params.adapt:
+        if not self.params.adapt or self.wet_edge:
             return False
         ratio, nearest, farthest = _distance_ratio(state.position, self.tri.nbr_offsets, self.tri.nbrs,
                                                    self.reference_spacing)
@@ -321,33 +340,54 @@ class NVMSolver:
 
     # ------------------------------------------------------------------ sampling and output
     def sample_depth(self, state, points: np.ndarray) -> np.ndarray:
-        """Depth at arbitrary points by natural-neighbour interpolation of the nodal depths (0 outside)."""
+        """Depth at arbitrary points by natural-neighbour interpolation of the nodal depths (0 outside
+        the domain, and on dry land: outside every mass cell)."""
         points = np.ascontiguousarray(points, dtype=float)
         _, nearest = cKDTree(state.position).query(points)
         inside = self.domain.contains(points)
         out = np.zeros(len(points))
-        if np.any(inside):
+        if self.wet_edge:
+            owner = self.mass.owner_at(points)
+            inside &= owner >= 0
+        if not np.any(inside):
+            return out
+        if not self.wet_edge:
             out[inside] = interpolate_fields(self.tri, points[inside], self._start_triangles(nearest[inside]),
                                              state.depth, self.mode)
+            return out
+        values = interpolate_fields(self.tri, points[inside], self._start_triangles(nearest[inside]),
+                                    state.depth, self.mode, outside_ok=True)
+        # at the wet edge a point may lie beyond the nodes' triangulation: its own cell's depth there
+        beyond = ~np.isfinite(values)
+        values[beyond] = state.depth[owner[inside][beyond]]
+        out[inside] = values
         return out
 
     def cell_output(self, state):
-        """The Voronoi cells as polygons with their node's values, for the `<name>_cells` series."""
+        """The Voronoi cells (with dry land: the mass cells, which end at the wet edge) as polygons with
+        their node's values, for the `<name>_cells` series."""
         c = self.cells
-        points = np.column_stack([c.x, c.y])
-        owner = c.poly_owner
+        if self.wet_edge:
+            m = self.mass
+            points, owner, sizes = m.vertices[m.vert_index], m.poly_owner, np.diff(m.poly_vert)
+        else:
+            points, owner, sizes = np.column_stack([c.x, c.y]), c.poly_owner, np.diff(c.poly_vert)
         velocity3 = np.zeros((len(owner), 3))
         velocity3[:, :2] = state.velocity[owner]
         data = {"depth": state.depth[owner], "free_surface": (state.depth + state.bed)[owner],
                 "bed": state.bed[owner], "velocity": velocity3, "particle_id": state.particle_id[owner]}
-        return points, np.diff(c.poly_vert), data
+        return points, sizes, data
 
     def momentum_cell_volume(self, state) -> float:
-        """The depth integrated over the Voronoi (momentum) cells: sum_I h_I A_I."""
+        """The depth integrated over the Voronoi (momentum) cells: sum_I h_I A_I (with dry land, the
+        cells at the wet edge reach over it and this is not a volume)."""
         return float(np.sum(state.depth * self.cells.area))
 
     def diagnostics(self) -> dict:
-        return {"momentum_form": self.momentum, "interpolation": self.params.interpolation, **self.counts}
+        out = {"momentum_form": self.momentum, "interpolation": self.params.interpolation, **self.counts}
+        if self.wet_edge:
+            out["wet_edge"] = True
+        return out
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -367,7 +407,7 @@ def _vertex_forces(poly_owner, poly_vert, vert_index, vertices, eta, bed_at_vert
             kp = k - 1 if k > s else e - 1
             kn = k + 1 if k + 1 < e else s
             v, vp, vn = vert_index[k], vert_index[kp], vert_index[kn]
-            h = eta_j - bed_at_vertex[v]
+            h = max(eta_j - bed_at_vertex[v], 0.0)   # no pressure above the free surface
             p_v = 0.5 * g * h * h
             # dA/dv_k of a counter-clockwise polygon: half the perpendicular of v_next - v_prev
             out[v, 0] += p_v * 0.5 * (vertices[vn, 1] - vertices[vp, 1])
@@ -377,13 +417,15 @@ def _vertex_forces(poly_owner, poly_vert, vert_index, vertices, eta, bed_at_vert
 
 @njit(cache=True, parallel=True)
 def _viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha, alpha_expansion, eps,
-                    grad, limited):
+                    grad, limited, edge_cap):
     """Rusanov viscosity as an antisymmetric flux h_IJ Pi_IJ / 2 through each Voronoi edge (a force).
 
-    With `limited`, the jump (u_I - u_J).r (r = x_I - x_J) loses the part a linear field explains,
-    minmod(r^T G_I r, r^T G_J r, jump) with G the limited velocity gradients: zero for a linear
-    velocity field, the full jump next to a flat side (a shock), never of the opposite sign
-    (MUSCL-type). The jump is symmetric in I and J, so the force stays antisymmetric.
+    With `limited`, where the nodes recede the jump (u_I - u_J).r (r = x_I - x_J) loses the part a
+    linear field explains, minmod(r^T G_I r, r^T G_J r, jump) with G the limited velocity
+    gradients: zero inside a rarefaction fan, the full jump at its kinks, never of the opposite
+    sign (MUSCL-type). Where they approach (shocks) the full jump stays: limiting there too
+    raised the overshoot behind the shock (README). The jump is symmetric in I and J, so the
+    force stays antisymmetric.
     """
     n = poly_start.shape[0] - 1
     out = np.zeros((n, 2))
@@ -403,7 +445,7 @@ def _viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alph
                 lam = 0.5 * (ci + np.sqrt(g * depth[j]))
                 a = alpha if vr < 0.0 else alpha_expansion
                 jump = vr
-                if limited:   # r^T G r at both ends
+                if limited and vr > 0.0:   # receding nodes: r^T G r at both ends
                     gi = (rx * (grad[i, 0, 0] * rx + grad[i, 0, 1] * ry)
                           + ry * (grad[i, 1, 0] * rx + grad[i, 1, 1] * ry))
                     gj = (rx * (grad[j, 0, 0] * rx + grad[j, 0, 1] * ry)
@@ -413,9 +455,66 @@ def _viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alph
                         jump = vr - np.sign(vr) * min(abs(gi), abs(gj), abs(vr))
                 pi_ij = -a * lam * jump / np.sqrt(rx * rx + ry * ry + eps2)
                 f = 0.25 * (depth[i] + depth[j]) * pi_ij
+                # an edge reaching over dry land couples no more than edge_cap |r| of it
+                edge = np.sqrt((x[k1] - x[k]) ** 2 + (y[k1] - y[k]) ** 2)
+                r = np.sqrt(rx * rx + ry * ry)
+                if edge > edge_cap * r:
+                    f *= edge_cap * r / edge
                 # outward normal times length of the counter-clockwise edge: (dy, -dx)
                 out[i, 0] -= f * (y[k1] - y[k])
                 out[i, 1] -= f * (x[k] - x[k1])
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _limited_gradients(poly_start, poly_vert, label, pos, values):
+    """Least-squares gradients over the Voronoi neighbours (weights 1/r^2, exact for linear fields on
+    any layout, walls included), each component scaled down (Barth-Jespersen) so that the
+    reconstruction at the middle of every edge IJ stays within the range of I and its neighbours:
+    no new extrema, hence no new oscillations."""
+    n = poly_start.shape[0] - 1
+    n_comp = values.shape[1]
+    out = np.zeros((n, n_comp, 2))
+    for i in prange(n):
+        m00 = m01 = m11 = 0.0
+        b = np.zeros((n_comp, 2))
+        top = values[i].copy()
+        bottom = values[i].copy()
+        for p in range(poly_start[i], poly_start[i + 1]):
+            for k in range(poly_vert[p], poly_vert[p + 1]):
+                j = label[k]
+                if j < 0:
+                    continue
+                dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
+                w = 1.0 / (dx * dx + dy * dy)
+                m00 += w * dx * dx
+                m01 += w * dx * dy
+                m11 += w * dy * dy
+                for c in range(n_comp):
+                    df = values[j, c] - values[i, c]
+                    b[c, 0] += w * dx * df
+                    b[c, 1] += w * dy * df
+                    top[c] = max(top[c], values[j, c])
+                    bottom[c] = min(bottom[c], values[j, c])
+        det = m00 * m11 - m01 * m01
+        if det <= 1e-12 * (m00 + m11) ** 2:   # neighbours in a line: no gradient
+            continue
+        for c in range(n_comp):
+            gx = (m11 * b[c, 0] - m01 * b[c, 1]) / det
+            gy = (m00 * b[c, 1] - m01 * b[c, 0]) / det
+            phi = 1.0
+            for p in range(poly_start[i], poly_start[i + 1]):
+                for k in range(poly_vert[p], poly_vert[p + 1]):
+                    j = label[k]
+                    if j < 0:
+                        continue
+                    change = 0.5 * (gx * (pos[j, 0] - pos[i, 0]) + gy * (pos[j, 1] - pos[i, 1]))
+                    if change > 0.0:
+                        phi = min(phi, (top[c] - values[i, c]) / change)
+                    elif change < 0.0:
+                        phi = min(phi, (bottom[c] - values[i, c]) / change)
+            out[i, c, 0] = phi * gx
+            out[i, c, 1] = phi * gy
     return out
 
 
