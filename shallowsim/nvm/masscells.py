@@ -79,13 +79,13 @@ class MassCells:
         sizes = np.diff(self.poly_vert)
         used_by_dry = np.zeros(len(self.vertices), dtype=bool)
         used_by_dry[self.vert_index[np.repeat(~keep, sizes)]] = True
-        corners = self.vert_index[np.repeat(keep, sizes)]
+        kept_index = self.vert_index[np.repeat(keep, sizes)]
         used = np.zeros(len(self.vertices), dtype=bool)
-        used[corners] = True
+        used[kept_index] = True
         new_vertex = np.cumsum(used) - 1
         new_node = np.cumsum(wet) - 1
         mc = MassCells(self.vertices[used].copy(), self.kind[used].copy(), new_node[self.poly_owner[keep]],
-                       np.concatenate([[0], np.cumsum(sizes[keep])]), new_vertex[corners],
+                       np.concatenate([[0], np.cumsum(sizes[keep])]), new_vertex[kept_index],
                        np.zeros(int(used.sum()), dtype=np.int64), self.reference_area[keep].copy(),
                        used_by_dry[used])
         owner_of = np.repeat(mc.poly_owner, np.diff(mc.poly_vert))
