@@ -41,7 +41,8 @@ class MassCells:
     hint_node: np.ndarray     # (V,) a node near each vertex (start of the interpolation walk)
     reference_area: np.ndarray  # (P,) polygon areas when the cells were (re)built
     free: np.ndarray | None = None  # (V,) True on the wet edge (vertices bounding dry land)
-    _free_csr: tuple | None = None  # free_vertex_weights(), fixed while the cells keep their topology
+    free_weights: tuple | None = None  # (free vertices, offsets, nodes, weights): the mean of the nodes
+    #                                    whose cells each bounds; fixed, the cells keep their topology
 
     @classmethod
     def from_voronoi(cls, cells: VoronoiCells, domain_vertices: np.ndarray, spacing: float) -> "MassCells":
@@ -90,22 +91,13 @@ class MassCells:
                        used_by_dry[used])
         owner_of = np.repeat(mc.poly_owner, np.diff(mc.poly_vert))
         mc.hint_node[mc.vert_index] = owner_of      # a wet node whose cell has the vertex
+        free = np.nonzero(mc.free)[0]
+        pairs = np.unique(np.column_stack([mc.vert_index, owner_of]), axis=0)
+        pairs = pairs[np.isin(pairs[:, 0], free)]   # (vertex, node) once each, sorted by vertex
+        counts = np.bincount(pairs[:, 0], minlength=len(mc.vertices))[free]
+        mc.free_weights = (free, np.concatenate([[0], np.cumsum(counts)]), pairs[:, 1],
+                           1.0 / np.repeat(counts, counts))
         return mc
-
-    def free_vertex_weights(self):
-        """CSR (offsets, nodes, weights) of the free vertices: the mean of the nodes whose cells they bound."""
-        if self._free_csr is None:
-            self._free_csr = self._free_vertex_csr()
-        return self._free_csr
-
-    def _free_vertex_csr(self):
-        free = np.nonzero(self.free)[0] if self.free is not None else np.empty(0, dtype=np.int64)
-        owner_of = np.repeat(self.poly_owner, np.diff(self.poly_vert))
-        pairs = np.unique(np.column_stack([self.vert_index, owner_of]), axis=0)
-        pairs = pairs[np.isin(pairs[:, 0], free)]          # sorted by vertex
-        counts = np.bincount(pairs[:, 0], minlength=len(self.vertices))[free]
-        offsets = np.concatenate([[0], np.cumsum(counts)])
-        return free, offsets, pairs[:, 1], 1.0 / np.repeat(counts, counts)
 
     def owner_at(self, points: np.ndarray) -> np.ndarray:
         """The node whose cell contains each point, -1 if none (a bucket grid of the cells' bounding boxes)."""

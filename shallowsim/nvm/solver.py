@@ -170,7 +170,7 @@ class NVMSolver:
         inner = np.nonzero(~mass.free)[0]
         inner_weights = weights(self.tri, mass.vertices[inner], self._start_triangles(mass.hint_node[inner]),
                                 self.mode)
-        free, free_offsets, free_nodes, free_mean = mass.free_vertex_weights()
+        free, free_offsets, free_nodes, free_mean = mass.free_weights
         self.vertex_weights = merge_weights(len(mass.vertices),
                                             (inner, inner_weights.offsets, inner_weights.index, inner_weights.weight),
                                             (free, free_offsets, free_nodes, free_mean), n_nodes=state.n)
@@ -195,7 +195,8 @@ class NVMSolver:
         cells = self.cells
         eps = self.params.eps * self.spacing
         limited = self.params.viscosity == "muscl"
-        grad = self._limited_velocity_gradient(state, velocity) if limited else self._no_gradient
+        grad = _limited_gradients(cells.poly_start, cells.poly_vert, cells.label, state.position, velocity) \
+            if limited else self._no_gradient
         force = _viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, state.position,
                                 velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps,
                                 grad, limited, 2.0 if self.wet_edge else np.inf)
@@ -212,11 +213,6 @@ class NVMSolver:
         return acc
 
     _no_gradient = np.zeros((1, 2, 2))
-
-    def _limited_velocity_gradient(self, state, velocity) -> np.ndarray:
-        """(N, 2, 2) limited gradients of u_x and u_y (see _limited_gradients)."""
-        cells = self.cells
-        return _limited_gradients(cells.poly_start, cells.poly_vert, cells.label, state.position, velocity)
 
     def gradient(self, values: np.ndarray) -> np.ndarray:
         """Green-theorem gradient on the Voronoi cells, (1/A_I) sum_e f~_e n_e s_e (SPEC §3).
