@@ -1,6 +1,6 @@
 name: bump_subcritical
-description: Steady flow over the parabolic bump (25 m, SPH, 0.1 m), subcritical everywhere, q = 4.42 m^2/s, outflow depth 2 m, 200 s
-method: sph              # open edges are SPH's so far
+description: Steady flow over the parabolic bump (25 m, 0.1 m), subcritical everywhere, q = 4.42 m^2/s, outflow depth 2 m, 200 s
+method: sph              # or --method nvm: solved as a channel 4 spacings wide
 time:
   end: 200.0
   cfl: 0.4

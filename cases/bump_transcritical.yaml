@@ -1,6 +1,6 @@
 name: bump_transcritical
-description: Steady flow over the parabolic bump (25 m, SPH, 0.1 m), subcritical to supercritical at the crest, q = 1.53 m^2/s, 200 s
-method: sph              # open edges are SPH's so far
+description: Steady flow over the parabolic bump (25 m, 0.1 m), subcritical to supercritical at the crest, q = 1.53 m^2/s, 200 s
+method: sph              # or --method nvm: solved as a channel 4 spacings wide
 time:
   end: 200.0
   cfl: 0.4

@@ -118,21 +118,12 @@ class _EdgeFrame:
         return (s >= -0.5 * self.lane_width) & (s <= self.length + 0.5 * self.lane_width)
 
 
-class ParticleBuffers:
-    """Layers of particles beyond each open edge: the inflow and outflow of a particle method.
+class OpenEdges:
+    """The open edges of a domain as a method sees them: one frame per edge, its boundary state
+    (updated from the interior next to it) and the water that entered and left through them."""
 
-    Buffer particles lie outside the domain, carry the edge's boundary state (depth and normal
-    velocity from `inflow_state` / `outflow_state` with the interior next to the edge) and
-    move with it; they give the particles inside a full kernel support. An inflow buffer
-    particle that crosses its edge joins the flow and a new one is made at the back of its
-    lane, carrying depth x spacing x lane width of water, so the imposed discharge enters; a
-    particle that leaves through an outflow edge joins that buffer and is dropped once past
-    it. The volumes that entered and left are summed exactly as they cross.
-    """
-
-    def __init__(self, domain, spacing: float, layers: int, g: float):
+    def __init__(self, domain, spacing: float, g: float):
         self.spacing = float(spacing)
-        self.layers = int(layers)
         self.g = float(g)
         self.frames: list[_EdgeFrame] = []
         for spec in domain.open_edges:
@@ -155,6 +146,47 @@ class ParticleBuffers:
         self.volume_out = 0.0
         self.particles_in = 0
         self.particles_out = 0
+
+    # ------------------------------------------------------------------ boundary states
+    def update_states(self, state, time: float) -> None:
+        """Depth and normal velocity of every buffer from the particles just inside its edge."""
+        fluid = state.fluid
+        for frame in self.frames:
+            inside, _ = frame.coordinates(state.position)
+            near = fluid & (inside >= 0) & (inside < 3.0 * self.spacing) & frame.facing(state.position)
+            if np.any(near):
+                h = float(np.mean(state.depth[near])) / self.depth_scale
+                un = float(np.mean(state.velocity[near] @ frame.normal))
+            else:   # nothing there yet (dry start): the imposed values alone
+                h = frame.spec.depth if frame.spec.depth is not None else max(frame.depth, 1e-3)
+                un = frame.normal_velocity
+            if frame.spec.kind == "inflow":
+                q = frame.spec.discharge_at(time)
+                frame.depth, frame.normal_velocity = inflow_state(q, un - 2.0 * math.sqrt(self.g * h), self.g,
+                                                                  frame.spec.depth)
+            else:
+                frame.depth, frame.normal_velocity = outflow_state(h, un, self.g, frame.spec.depth)
+
+    def report(self) -> dict:
+        return {"volume_in": self.volume_in, "volume_out": self.volume_out,
+                "particles_in": self.particles_in, "particles_out": self.particles_out}
+
+
+class ParticleBuffers(OpenEdges):
+    """Layers of particles beyond each open edge: the inflow and outflow of a particle method.
+
+    Buffer particles lie outside the domain, carry the edge's boundary state (depth and normal
+    velocity from `inflow_state` / `outflow_state` with the interior next to the edge) and
+    move with it; they give the particles inside a full kernel support. An inflow buffer
+    particle that crosses its edge joins the flow and a new one is made at the back of its
+    lane, carrying depth x spacing x lane width of water, so the imposed discharge enters; a
+    particle that leaves through an outflow edge joins that buffer and is dropped once past
+    it. The volumes that entered and left are summed exactly as they cross.
+    """
+
+    def __init__(self, domain, spacing: float, layers: int, g: float):
+        super().__init__(domain, spacing, g)
+        self.layers = int(layers)
         self.next_id = 0
 
     # ------------------------------------------------------------------ set-up
@@ -180,26 +212,6 @@ class ParticleBuffers:
         ids = self.next_id + np.arange(n)
         self.next_id += n
         state.append(pos, velocity, volume, depth, bed(pos), ids, np.full(n, code))
-
-    # ------------------------------------------------------------------ boundary states
-    def update_states(self, state, time: float) -> None:
-        """Depth and normal velocity of every buffer from the particles just inside its edge."""
-        fluid = state.fluid
-        for frame in self.frames:
-            inside, _ = frame.coordinates(state.position)
-            near = fluid & (inside >= 0) & (inside < 3.0 * self.spacing) & frame.facing(state.position)
-            if np.any(near):
-                h = float(np.mean(state.depth[near])) / self.depth_scale
-                un = float(np.mean(state.velocity[near] @ frame.normal))
-            else:   # nothing there yet (dry start): the imposed values alone
-                h = frame.spec.depth if frame.spec.depth is not None else max(frame.depth, 1e-3)
-                un = frame.normal_velocity
-            if frame.spec.kind == "inflow":
-                q = frame.spec.discharge_at(time)
-                frame.depth, frame.normal_velocity = inflow_state(q, un - 2.0 * math.sqrt(self.g * h), self.g,
-                                                                  frame.spec.depth)
-            else:
-                frame.depth, frame.normal_velocity = outflow_state(h, un, self.g, frame.spec.depth)
 
     def members(self, state):
         """For each frame, the indices of its buffer particles."""
@@ -272,11 +284,6 @@ class ParticleBuffers:
         for frame, pos in new_rows:
             self._add(state, frame, pos, bed, BUFFER_IN)
         return keep, state.n - n_before
-
-    def report(self) -> dict:
-        return {"volume_in": self.volume_in, "volume_out": self.volume_out,
-                "particles_in": self.particles_in, "particles_out": self.particles_out}
-
 
 def _outside_distance(frame: _EdgeFrame, position) -> np.ndarray:
     """Distance from each point to the edge segment (for assigning buffer particles to edges)."""

@@ -749,6 +749,9 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     time = _parse_time(data)
     domain = _parse_domain(data)
     particles = _parse_particles(data, domain, method)
+    lowered = method == "nvm" and domain.dim == 1
+    if lowered:   # NVM is a 2D method: a line is solved as a narrow channel with slip walls
+        domain, particles = _interval_as_channel(domain, particles)
     bed = _parse_field(data.get("bed", 0.0), "bed", base_dir, allow_raster=True) if data.get("bed") is not None \
         else fields.Constant(0.0)
     initial = _parse_initial(data, domain.dim, base_dir)
@@ -763,8 +766,30 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     reference = _parse_reference(data, initial, domain.dim)
     case = Case(name, description, method, time, domain, particles, bed, initial, g, manning, sph,
                 reference, source_path, data, nvm=nvm)
+    if lowered:
+        case.warnings.append(f"method nvm: the interval is solved as a channel {CHANNEL_LANES} spacings "
+                             f"({CHANNEL_LANES * particles.spacing:g} m) wide with slip walls (NVM is 2D)")
     _check_consistency(case)
     return case
+
+
+CHANNEL_LANES = 4   # width, in spacings, of the channel a 1D case becomes for NVM
+
+
+def _interval_as_channel(domain: Domain, particles: ParticleSpec) -> tuple[Domain, ParticleSpec]:
+    """The interval [a, b] as the rectangle [a, b] x [0, CHANNEL_LANES spacings] on a square lattice
+    (rows of nodes across it); edge 0 (x = a) and edge 1 (x = b) keep their kinds and settings."""
+    a, b = domain.vertices[0, 0], domain.vertices[1, 0]
+    width = CHANNEL_LANES * particles.spacing
+    rectangle_edge = {0: 3, 1: 1}   # rectangle edges: 0 bottom, 1 x = b, 2 top, 3 x = a
+    kinds = ["wall"] * 4
+    for end, kind in enumerate(domain.edge_kinds):
+        kinds[rectangle_edge[end]] = kind
+    for edge in domain.open_edges:
+        edge.index = rectangle_edge[edge.index]
+    channel = Domain(2, np.array([[a, 0.0], [b, 0.0], [b, width], [a, width]]), kinds, domain.open_edges,
+                     along_x_only=True)
+    return channel, ParticleSpec(particles.spacing, "square", None, None)
 
 
 def _check_consistency(case: Case) -> None:
@@ -782,8 +807,6 @@ def _check_consistency(case: Case) -> None:
     if case.dim == 1 and isinstance(case.initial.depth or case.initial.free_surface, (fields.Column, fields.Regions)):
         _fail(key, "column and regions need a 2D domain")
     if case.method == "nvm":
-        if case.dim != 2:
-            _fail("method", "nvm needs a 2D domain (rectangle or polygon); use sph for a 1D interval")
         limit = case.nvm.cfl_limit
         if case.time.cfl is not None and case.time.cfl > limit:
             _fail("time.cfl", f"NVM is stable for CFL <= {limit:g} (SPEC §4), got {case.time.cfl:g}; "

@@ -158,6 +158,7 @@ class Domain:
     vertices: np.ndarray                  # (M, 2); for dim 1 the two end points (a, 0), (b, 0)
     edge_kinds: list[str] = field(default_factory=list)
     open_edges: list = field(default_factory=list)   # boundaries.OpenEdge of the inflow/outflow edges
+    along_x_only: bool = False   # a 1D case's interval as a channel: the flow has no y component
 
     def __post_init__(self):
         self.vertices = np.asarray(self.vertices, dtype=float)

@@ -171,12 +171,3 @@ def test_open_edges_of_a_2d_channel(tmp_path):
     assert np.all((fluid[:, 1] >= 0) & (fluid[:, 1] <= 1)) and np.all((fluid[:, 0] >= 0) & (fluid[:, 0] <= 25))
     buffered = state.position[~state.fluid]
     assert np.all((buffered[:, 0] < 0) | (buffered[:, 0] > 25))
-
-
-def test_nvm_refuses_open_edges_with_a_clear_message(tmp_path):
-    from shallowsim.case import CaseError
-    path = tmp_path / "open.yaml"
-    path.write_text(textwrap.dedent(LAKE).replace("interval: [0, 20]", "rectangle: {x: [0, 20], y: [0, 2]}")
-                    .replace("edges: [0]", "edges: [3]").replace("method: sph", "method: nvm"))
-    with pytest.raises(CaseError, match=r"^domain.boundaries: nvm handles walls only so far; .*method: sph"):
-        simulation.prepare(load_case(path, []))

@@ -79,3 +79,33 @@ def test_dry_land_refuses_what_it_cannot_do(setting, message, tmp_path):
     result = CliRunner().invoke(main, ["run", "dambreak_dry_channel_sph", "--method", "nvm", "--set", setting,
                                        "--out", str(tmp_path), "--quiet"])
     assert result.exit_code == 2 and message in result.output
+
+
+def test_beach_runup_completes_and_conserves_volume():
+    """beach_runup_sph with NVM (the 1D case as a channel whose cross-sections move as one): the bore
+    runs up the 1/20 beach and back down with the volume exact. Measured: the wet edge reaches
+    1.37 m up at t = 27.5 s (SPH at the same 0.5 m spacing 1.62 m, converged 1.68 m: NVM's edge lags
+    as in Ritter's case) and is back at 0.96 m by 40 s (SPH 0.93 m)."""
+    from shallowsim import simulation
+    from shallowsim.case import load_case
+    from shallowsim.cli import resolve_case
+    from shallowsim.integrate import run_loop
+
+    case = load_case(resolve_case("beach_runup_sph"), ["time.output_interval=0.5"], "nvm")
+    prep = simulation.prepare(case)
+    state, method = prep.state, prep.method
+    volume = state.total_volume
+    reach = []   # height on the beach of the wet edge (the mass cells' farthest vertex) at each output
+
+    def on_output(s):
+        points = method.cell_output(s)[0]
+        reach.append(float(case.bed(points[np.argmax(points[:, 0])][None, :])[0]))
+
+    result = run_loop(state, method, case.time, g=case.g, manning=0.0, on_output=on_output)
+    assert result.status == "completed", result.message
+    assert state.total_volume == pytest.approx(volume, rel=1e-13)
+    assert np.all(state.depth > 0) and np.all(np.isfinite(state.velocity))
+    assert np.max(np.abs(state.velocity[:, 1])) == 0.0       # the channel stands for a line
+    assert reach[0] == pytest.approx(0.5, abs=0.03)           # the still shoreline at x = 110
+    assert 1.2 <= max(reach) <= 1.8
+    assert reach[-1] < max(reach) - 0.2                       # and it came back down

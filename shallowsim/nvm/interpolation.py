@@ -87,7 +87,30 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
     """Natural-neighbour weights of point p into out_idx/out_w; returns their number (0 if it failed).
 
     iscratch (5 (MAXC + 2) ints) and fscratch (4 (MAXC + 2) floats) are work space reused by the caller.
+    At a point on the circumcircle of four or more nodes (the centre of a lattice square) the
+    construction degenerates; the coordinates being continuous, they are taken a hair's breadth
+    (1e-10 of the triangle's size) away, where they are their limit and keep the lattice's symmetry
+    (a quarter each at a square's centre, where one triangle's linear weights would favour a diagonal).
     """
+    n = _natural_weights(points, simplices, neighbors, centre, radius2, px, py, start, mode, out_idx, out_w,
+                         iscratch, fscratch)
+    if n >= 0:
+        return n
+    t = -1 - n
+    a, b, c = simplices[t, 0], simplices[t, 1], simplices[t, 2]
+    area = _orient(points[a, 0], points[a, 1], points[b, 0], points[b, 1], points[c, 0], points[c, 1])
+    step = 1e-10 * np.sqrt(abs(area))
+    n = _natural_weights(points, simplices, neighbors, centre, radius2, px + 0.6 * step, py + 0.8 * step, t,
+                         mode, out_idx, out_w, iscratch, fscratch)
+    if n > 0:
+        return n
+    return _barycentric(points, simplices, t, px, py, area, out_idx, out_w)
+
+
+@njit(cache=True, error_model="numpy")
+def _natural_weights(points, simplices, neighbors, centre, radius2, px, py, start, mode, out_idx, out_w, iscratch,
+                     fscratch):
+    """weights_at's construction: the number of weights, 0 outside, -1 - t where it degenerates in triangle t."""
     m2 = MAXC + 2
     t, exit_edge = locate(points, simplices, neighbors, px, py, start)
     if exit_edge >= 0:
@@ -168,8 +191,8 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
             if ea[r] == want:
                 found = r
                 break
-        if found < 0:
-            return 0
+        if found < 0:   # the cavity's rim is not one cycle (p on several circles at once)
+            return -1 - t
         order[q] = found
     # circumcentres of the new triangles (p, a, b)
     ccx = fscratch[0:nbd]
@@ -203,7 +226,12 @@ def weights_at(points, simplices, neighbors, centre, radius2, px, py, start, mod
         ok = ok and np.isfinite(out_w[q])
     if ok:
         return nbd
-    # degenerate cavity (p on a circle, a flat new triangle): linear interpolation in t is still exact
+    return -1 - t      # degenerate cavity (p on a circle, a flat new triangle)
+
+
+@njit(cache=True, inline="always")
+def _barycentric(points, simplices, t, px, py, area, out_idx, out_w):
+    """Linear interpolation in triangle t (exact for linear fields): the last resort of a degenerate cavity."""
     for k in range(3):
         e0 = simplices[t, (k + 1) % 3]
         e1 = simplices[t, (k + 2) % 3]

@@ -74,29 +74,57 @@ class MassCells:
         mc.reference_area = mc.polygon_areas()
         return mc
 
-    def restrict(self, wet: np.ndarray) -> "MassCells":
-        """The cells of the `wet` nodes only, renumbered; vertices they shared with dry cells are free."""
+    def restrict(self, wet: np.ndarray, domain_vertices: np.ndarray) -> "MassCells":
+        """The cells of the `wet` nodes only, owners renumbered; vertices they shared with dropped cells
+        become free."""
         keep = wet[self.poly_owner]
         sizes = np.diff(self.poly_vert)
-        used_by_dry = np.zeros(len(self.vertices), dtype=bool)
-        used_by_dry[self.vert_index[np.repeat(~keep, sizes)]] = True
-        kept_index = self.vert_index[np.repeat(keep, sizes)]
-        used = np.zeros(len(self.vertices), dtype=bool)
-        used[kept_index] = True
-        new_vertex = np.cumsum(used) - 1
         new_node = np.cumsum(wet) - 1
-        mc = MassCells(self.vertices[used].copy(), self.kind[used].copy(), new_node[self.poly_owner[keep]],
-                       np.concatenate([[0], np.cumsum(sizes[keep])]), new_vertex[kept_index],
-                       np.zeros(int(used.sum()), dtype=np.int64), self.reference_area[keep].copy(),
-                       used_by_dry[used])
-        owner_of = np.repeat(mc.poly_owner, np.diff(mc.poly_vert))
-        mc.hint_node[mc.vert_index] = owner_of      # a wet node whose cell has the vertex
-        free = np.nonzero(mc.free)[0]
-        pairs = np.unique(np.column_stack([mc.vert_index, owner_of]), axis=0)
-        pairs = pairs[np.isin(pairs[:, 0], free)]   # (vertex, node) once each, sorted by vertex
-        counts = np.bincount(pairs[:, 0], minlength=len(mc.vertices))[free]
-        mc.free_weights = (free, np.concatenate([[0], np.cumsum(counts)]), pairs[:, 1],
-                           1.0 / np.repeat(counts, counts))
+        return MassCells.with_topology(self.vertices, self.kind, new_node[self.poly_owner[keep]],
+                                       np.concatenate([[0], np.cumsum(sizes[keep])]),
+                                       self.vert_index[np.repeat(keep, sizes)], self.reference_area[keep],
+                                       domain_vertices)
+
+    def extended(self, vertices: np.ndarray, kind: np.ndarray, polygons: list, owners: np.ndarray,
+                 domain_vertices: np.ndarray) -> "MassCells":
+        """These cells plus new ones: `vertices` (with their `kind`) are appended and each polygon of
+        `polygons` (counter-clockwise lists of vertex numbers, new vertices numbered after the old)
+        belongs to the node in `owners`."""
+        all_vertices = np.concatenate([self.vertices, vertices])
+        sizes = [len(poly) for poly in polygons]
+        index = np.concatenate([self.vert_index, np.concatenate(polygons).astype(np.int64)])
+        poly_vert = np.concatenate([self.poly_vert, self.poly_vert[-1] + np.cumsum(sizes)])
+        new_areas = _polygon_areas(poly_vert, index, all_vertices)[len(self.poly_owner):]
+        return MassCells.with_topology(all_vertices, np.concatenate([self.kind, kind]),
+                                       np.concatenate([self.poly_owner, owners]), poly_vert, index,
+                                       np.concatenate([self.reference_area, new_areas]), domain_vertices)
+
+    @classmethod
+    def with_topology(cls, vertices, kind, poly_owner, poly_vert, vert_index, reference_area,
+                      domain_vertices) -> "MassCells":
+        """Cells from their polygons, unused vertices dropped. The free vertices (the ends of polygon
+        edges that no other polygon shares and that do not lie on a wall) and their weights (the
+        mean of the nodes whose cells each bounds) are found from the topology."""
+        used = np.zeros(len(vertices), dtype=bool)
+        used[vert_index] = True
+        renumber = np.cumsum(used) - 1
+        vertices, kind, vert_index = vertices[used].copy(), kind[used].copy(), renumber[vert_index]
+        owner_of = np.repeat(poly_owner, np.diff(poly_vert))
+        hint = np.zeros(len(vertices), dtype=np.int64)
+        hint[vert_index] = owner_of                  # a node whose cell has the vertex
+        free = _free_vertices(poly_vert, vert_index, vertices, domain_vertices)
+        mc = cls(vertices, kind, poly_owner, poly_vert, vert_index, hint, np.asarray(reference_area, dtype=float),
+                 free)
+        if np.any(free):
+            free_ids = np.nonzero(free)[0]
+            on_free = free[vert_index]
+            n_nodes = int(poly_owner.max()) + 1
+            # (vertex, node) once each, sorted by vertex
+            code = np.unique(vert_index[on_free] * n_nodes + owner_of[on_free])
+            vertex, node = code // n_nodes, code % n_nodes
+            counts = np.bincount(vertex, minlength=len(vertices))[free_ids]
+            mc.free_weights = (free_ids, np.concatenate([[0], np.cumsum(counts)]), node,
+                               1.0 / np.repeat(counts, counts))
         return mc
 
     def owner_at(self, points: np.ndarray) -> np.ndarray:
@@ -171,6 +199,36 @@ def _vertex_kinds(vertices, domain_vertices, tol):
     for c in domain_vertices:
         kind[np.linalg.norm(vertices - c, axis=1) <= tol * 10] = CORNER
     return kind
+
+
+def _free_vertices(poly_vert, vert_index, vertices, domain_vertices) -> np.ndarray:
+    """Vertices on the boundary of the cells' union away from the walls: ends of polygon edges used
+    once whose midpoint is not on a domain edge."""
+    nxt = np.arange(1, len(vert_index) + 1)
+    nxt[poly_vert[1:] - 1] = poly_vert[:-1]           # each polygon closes on its first vertex
+    a, b = vert_index, vert_index[nxt]
+    code = np.minimum(a, b) * len(vertices) + np.maximum(a, b)    # the undirected edge
+    _, inverse, counts = np.unique(code, return_inverse=True, return_counts=True)
+    lone = counts[inverse] == 1
+    free = np.zeros(len(vertices), dtype=bool)
+    if not np.any(lone):
+        return free
+    mid = 0.5 * (vertices[a[lone]] + vertices[b[lone]])
+    span = float(np.max(np.ptp(domain_vertices, axis=0)))
+    on_wall = _boundary_distance(mid, domain_vertices) <= 1e-9 * span
+    free[a[lone][~on_wall]] = True
+    free[b[lone][~on_wall]] = True
+    return free
+
+
+def _boundary_distance(points, domain_vertices) -> np.ndarray:
+    out = np.full(len(points), np.inf)
+    m = len(domain_vertices)
+    for k in range(m):
+        p0, e = domain_vertices[k], domain_vertices[(k + 1) % m] - domain_vertices[k]
+        t = np.clip((points - p0) @ e / (e @ e), 0.0, 1.0)
+        out = np.minimum(out, np.linalg.norm(points - (p0 + t[:, None] * e), axis=1))
+    return out
 
 
 @njit(cache=True)

@@ -16,18 +16,29 @@ EDGE_NONE = -1   # interior node
 
 
 def boundary_nodes(domain: Domain, spacing: float):
-    """Nodes along each edge at about `spacing`; returns positions, edge index (-1 at corners), corner flags."""
+    """Nodes along each wall at about `spacing`; returns positions, edge index (-1 at corners), corner flags.
+
+    Open edges get no nodes, and their ends no corner: the walls next to them start half a
+    spacing away, as the interior lattice does.
+    """
     verts = domain.vertices
     m = len(verts)
+    is_open = [kind != "wall" for kind in domain.edge_kinds]
     pos, edge, corner = [], [], []
     for k in range(m):
+        if is_open[k]:
+            continue
         p0, p1 = verts[k], verts[(k + 1) % m]
         length = float(np.linalg.norm(p1 - p0))
-        n = max(1, int(round(length / spacing)))
-        for i in range(n):          # the corner at p0, then points strictly inside the edge
-            pos.append(p0 + (p1 - p0) * i / n)
-            edge.append(k if i > 0 else -1)
-            corner.append(i == 0)
+        start = 0.5 if is_open[k - 1] else 0.0         # offset of the first node, in steps
+        end = 0.5 if is_open[(k + 1) % m] else 1.0     # gap after the last (the next corner is the next edge's)
+        n = max(1, int(round(length / spacing - start - end + 1)))
+        step = 1.0 / (start + end + n - 1)
+        for i in range(n):          # the corner at p0 (unless open), then points strictly inside the edge
+            at_corner = i == 0 and start == 0.0
+            pos.append(p0 + (p1 - p0) * (start + i) * step)
+            edge.append(-1 if at_corner else k)
+            corner.append(at_corner)
     return np.array(pos), np.array(edge, dtype=np.int64), np.array(corner, dtype=bool)
 
 

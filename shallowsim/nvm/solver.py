@@ -46,6 +46,9 @@ above its free surface is zero ((eta - z)^2 is taken for eta > z only). The Voro
 nodes at the edge reach over dry land: they carry no water, and the viscous coupling through
 their edges is limited to 2 |x_I - x_J| of edge length. Remaps and adaptivity are off with a
 wet edge (a tangled mass cell stops the run).
+
+Open edges (issue 4): rows of buffer nodes carry the boundary state in and out (`openedges.py`);
+their cells end at free vertices as at a wet edge, and remaps and adaptivity are off.
 """
 from __future__ import annotations
 
@@ -55,10 +58,11 @@ from scipy.spatial import cKDTree
 
 from ..case import CaseError
 from ..geometry import Domain
-from ..state import ParticleState
+from ..state import BUFFER_IN, BUFFER_OUT, ParticleState
 from . import geometry as geo
 from .interpolation import LAPLACE, SIBSON, interpolate_fields, merge_weights, weights
 from .masscells import MassCells, remap_volumes
+from .openedges import NodeBuffers, node_kinds
 from .parameters import NVMParameters
 from .seeding import boundary_nodes, interior_lattice
 
@@ -73,8 +77,12 @@ class NVMSolver:
     def __init__(self, params: NVMParameters, domain: Domain, bed, g: float, spacing: float):
         if domain.dim != 2:
             raise CaseError("method: nvm needs a 2D domain (polygon or rectangle); use sph for a 1D interval")
-        if any(kind != "wall" for kind in domain.edge_kinds):
-            raise CaseError("domain.boundaries: nvm handles walls only so far; inflow and outflow edges run with method: sph")
+        self.physical = domain
+        self.buffers = NodeBuffers(domain, spacing, g) if domain.open_edges else None
+        if self.buffers is not None:
+            if params.adapt:
+                raise CaseError("nvm.adapt: not available with open edges (their buffer rows change the nodes)")
+            domain = self.buffers.extended   # the nodes' domain: strips beyond the open edges
         self.params = params
         self.domain = domain
         self.bed_field = bed
@@ -90,6 +98,8 @@ class NVMSolver:
         self.mass: MassCells | None = None
         self.vertex_weights = None
         self.node_kind = np.empty(0, dtype=np.int64)
+        self.frame_of = np.empty(0, dtype=np.int64)   # open-edge buffer of each node, -1 in the flow
+        self.column_of = None       # a 1D case's channel: the cross-section of each node (they move as one)
         self.wet_edge = False       # dry land in the domain: the mass cells end at a wet edge
         self.counts = {"remaps": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0}
         self._prev_position = None
@@ -98,52 +108,87 @@ class NVMSolver:
     def seed(self, case) -> ParticleState:
         """Nodes on every wall (corners included) and an interior lattice; depth from the initial state."""
         s = case.particles.spacing
-        bpos, bedge, bcorner = boundary_nodes(self.domain, s)
-        inner = interior_lattice(self.domain, s, case.particles.layout or "hex", case.particles.center,
-                                 self.params.jitter)
-        pos = np.ascontiguousarray(np.concatenate([bpos, inner]))
-        kind = np.concatenate([np.where(bcorner, CORNER_NODE, bedge), np.full(len(inner), INTERIOR_NODE)])
+        bpos, _, _ = boundary_nodes(self.physical, s)
+        if self.physical.along_x_only:   # columns of nodes at the walls' nodes: each column moves as one
+            (a, y0), (b, y1) = self.physical.bounds
+            columns = np.unique(bpos[(bpos[:, 1] == y0) & (bpos[:, 0] > a) & (bpos[:, 0] < b), 0])
+            lanes = np.arange(y0 + 0.5 * s, y1 - 0.25 * s, s)
+            inner = np.column_stack([np.repeat(columns, len(lanes)), np.tile(lanes, len(columns))])
+        else:
+            inner = interior_lattice(self.physical, s, case.particles.layout or "hex", case.particles.center,
+                                     self.params.jitter)
+        pos = np.concatenate([bpos, inner])
+        frame_of = np.full(len(pos), -1, dtype=np.int64)
+        if self.buffers is not None:
+            frame_of, extra, extra_frame = self.buffers.initial_nodes(pos)
+            pos, frame_of = np.concatenate([pos, extra]), np.concatenate([frame_of, extra_frame])
+        pos = np.ascontiguousarray(pos)
+        kind = node_kinds(pos, self.domain, s)
         depth = case.initial.depth_at(pos, case.bed)
-        wet = depth > 0
-        if not np.any(wet):
+        wet = (depth > 0) | (frame_of >= 0)
+        if not np.any(wet & (frame_of < 0)):
             raise CaseError("initial: no water in the domain (every node is dry)")
-        self.node_kind = kind.astype(np.int64)
-        if not np.all(wet):
-            self._cut_dry_land(pos, wet)
-            pos, depth = np.ascontiguousarray(pos[wet]), depth[wet]
+        self.wet_edge = not np.all(wet)
+        if self.wet_edge or self.buffers is not None:
+            self._first_mass_cells(pos, wet)
+            pos, depth, kind, frame_of = np.ascontiguousarray(pos[wet]), depth[wet], kind[wet], frame_of[wet]
+        self.node_kind, self.frame_of = kind, frame_of
+        if self.physical.along_x_only:
+            self.column_of = np.unique(np.round(pos[:, 0] / (1e-6 * s)), return_inverse=True)[1].ravel()
         n = len(pos)
         self.corner_position = pos.copy()
         velocity = np.tile(case.initial.velocity, (n, 1))
         self._constrain_vectors(velocity)
-        return ParticleState(2, pos, velocity, np.zeros(n), depth.copy(), case.bed(pos), np.arange(n), g=case.g)
+        if self.buffers is not None:
+            self.buffers.next_id = n
+        return ParticleState(2, pos, velocity, np.zeros(n), np.maximum(depth, 0.0), case.bed(pos), np.arange(n),
+                             g=case.g, boundary=self._boundary_codes())
 
-    def _cut_dry_land(self, pos: np.ndarray, wet: np.ndarray) -> None:
-        """Mass cells of the wet nodes only: the Voronoi cells of all seeded nodes, dry ones dropped."""
+    def _first_mass_cells(self, pos: np.ndarray, wet: np.ndarray) -> None:
+        """Mass cells of the wet nodes only: the Voronoi cells of all seeded nodes in the water's domain
+        (with open edges, the domain and the outflow buffers), dry ones dropped."""
         if self.params.momentum != "compatible":
-            raise CaseError(f"nvm.momentum: dry areas need the compatible form, got {self.params.momentum}")
-        if self.params.adapt:
+            what = "dry areas" if self.wet_edge else "open edges"
+            raise CaseError(f"nvm.momentum: {what} need the compatible form, got {self.params.momentum}")
+        if self.wet_edge and self.params.adapt:
             raise CaseError("nvm.adapt: not available with dry areas (the wet edge is not remapped)")
-        tri = geo.triangulate(np.ascontiguousarray(pos), self.domain, self.convex)
-        cells = geo.voronoi_cells(tri, self.packed, self.spacing)
-        self.mass = MassCells.from_voronoi(cells, self.domain.vertices, self.spacing).restrict(wet)
-        self.node_kind = self.node_kind[wet]
-        self.wet_edge = True
+        water = self.buffers.mass_domain if self.buffers is not None else self.domain
+        pieces = geo.convex_pieces(water)
+        tri = geo.triangulate(np.ascontiguousarray(pos), water, len(pieces) == 1)
+        cells = geo.voronoi_cells(tri, geo.pieces_arrays(pieces), self.spacing)
+        self.mass = MassCells.from_voronoi(cells, self.domain.vertices, self.spacing).restrict(wet, self.domain.vertices)
+
+    def _boundary_codes(self) -> np.ndarray:
+        """state.boundary: 1 on a wall, 2 / 3 in an inflow / outflow buffer, else 0."""
+        code = (self.node_kind != INTERIOR_NODE).astype(np.int8)
+        if self.buffers is not None:
+            for k, frame in enumerate(self.buffers.frames):
+                code[self.frame_of == k] = BUFFER_IN if frame.spec.kind == "inflow" else BUFFER_OUT
+        return code
 
     def initialise(self, state) -> None:
         """Voronoi cells of the seeded nodes become the mass cells: V_I = h_I A_I."""
         if len(self.node_kind) != state.n:   # a state not made by seed(): every node interior
+            if self.buffers is not None:
+                raise CaseError("domain.boundaries: open edges need the nodes NVM seeds itself")
             self.node_kind = np.full(state.n, INTERIOR_NODE, dtype=np.int64)
+            self.frame_of = np.full(state.n, -1, dtype=np.int64)
             self.corner_position = state.position.copy()
             self.mass, self.wet_edge = None, False
-        state.boundary = (self.node_kind != INTERIOR_NODE).astype(np.int8)
+        state.boundary = self._boundary_codes()
         self._geometry(state)
-        if not self.wet_edge:
+        if not self.fixed_cells:
             self.mass = MassCells.from_voronoi(self.cells, self.domain.vertices, self.spacing)
         state.volume[:] = state.depth * self.mass.node_areas(state.n)
         self._update_depth(state)
         self._prev_position = state.position.copy()
         self.reference_spacing, _, _ = _distance_ratio(state.position, self.tri.nbr_offsets, self.tri.nbrs,
                                                        np.ones(state.n))
+
+    @property
+    def fixed_cells(self) -> bool:
+        """The mass cells end at free vertices (a wet edge or open edges): no remap onto Voronoi cells."""
+        return self.wet_edge or self.buffers is not None
 
     # ------------------------------------------------------------------ geometry
     def _geometry(self, state) -> None:
@@ -161,10 +206,16 @@ class NVMSolver:
 
     def _update_depth(self, state) -> None:
         """h = V / mass-cell area, the bed under the nodes, and the weights that carry the vertices."""
-        state.depth = state.volume / self.mass.node_areas(state.n)
+        areas = self.mass.node_areas(state.n)
+        state.depth = state.volume / areas
         state.bed = self.bed_field(state.position)
+        if self.buffers is not None:   # the buffers' water is what their boundary depth says
+            self.buffers.update_states(state, state.time)
+            buffered = self.frame_of >= 0
+            state.depth[buffered] = self.buffers.depth_of(self.frame_of)[buffered]
+            state.volume[buffered] = state.depth[buffered] * areas[buffered]
         mass = self.mass
-        if not self.wet_edge:
+        if mass.free is None or not np.any(mass.free):
             self.vertex_weights = weights(self.tri, mass.vertices, self._start_triangles(mass.hint_node), self.mode)
             return
         inner = np.nonzero(~mass.free)[0]
@@ -188,7 +239,7 @@ class NVMSolver:
         if np.any(displacement):   # with the weights of the configuration the nodes moved from
             self.mass.move(self.vertex_weights.apply(displacement), self.domain.vertices)
         self._geometry(state)
-        if self.params.remap and not self.wet_edge and self.mass.distorted():
+        if self.params.remap and not self.fixed_cells and self.mass.distorted():
             self._remap(state)
         self._update_depth(state)
         eta = state.depth + state.bed
@@ -199,7 +250,7 @@ class NVMSolver:
             if limited else self._no_gradient
         force = _viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, state.position,
                                 velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps,
-                                grad, limited, 2.0 if self.wet_edge else np.inf)
+                                grad, limited, 2.0 if self.fixed_cells else np.inf)
         if self.params.momentum == "compatible":
             mass = self.mass
             vertex_force = _vertex_forces(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, eta,
@@ -208,7 +259,11 @@ class NVMSolver:
         else:
             # (7.9): viscous flux Pi/2 per unit depth on the Voronoi cell, pressure g eta~
             acc = -self.g * self.gradient(eta) + force / (state.depth * cells.area)[:, None]
+        if self.column_of is not None:   # 1D: each cross-section moves as one, with its total force
+            total = np.bincount(self.column_of, acc[:, 0] * state.volume) / np.bincount(self.column_of, state.volume)
+            acc[:, 0] = total[self.column_of]
         self._constrain_vectors(acc)
+        acc[self.frame_of >= 0] = 0.0     # buffer nodes move with their edge's state
         self._prev_position = state.position.copy()
         return acc
 
@@ -229,7 +284,10 @@ class NVMSolver:
         return _green(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, cells.area, edge)
 
     def _constrain_vectors(self, vec: np.ndarray) -> None:
-        """Slip walls: wall nodes keep the tangential part only; corner nodes keep nothing."""
+        """Slip walls: wall nodes keep the tangential part only; corner nodes keep nothing; in a channel
+        standing for a 1D case, every node keeps the x part only."""
+        if self.physical.along_x_only:
+            vec[:, 1] = 0.0
         on_wall = self.node_kind >= 0
         if np.any(on_wall):
             edges = self.node_kind[on_wall]
@@ -240,7 +298,11 @@ class NVMSolver:
         vec[self.node_kind == CORNER_NODE] = 0.0
 
     def constrain(self, state, velocity) -> int:
-        """Keep wall nodes on their wall segment, corners in place, interior nodes inside the domain."""
+        """Keep wall nodes on their wall segment, corners in place, interior nodes inside the domain;
+        buffer nodes take their edge's velocity."""
+        if self.buffers is not None:
+            buffered = self.frame_of >= 0
+            velocity[buffered] = self.buffers.velocity_of(self.frame_of)[buffered]
         self._constrain_vectors(velocity)
         kind = self.node_kind
         v = self.domain.vertices
@@ -265,12 +327,62 @@ class NVMSolver:
         return cfl * float(np.sqrt(np.min(self.cells.area))) / float(np.max(signal))
 
     def check(self, state) -> str | None:
-        if not self.params.remap or self.wet_edge:
+        if not self.params.remap or self.fixed_cells:
             bad = self.mass.distorted()
             if bad:
-                why = "dry areas: the wet edge is not remapped" if self.wet_edge else "nvm.remap is off"
+                why = ("dry areas: the wet edge is not remapped" if self.wet_edge else
+                       "open edges: the cells are not remapped" if self.buffers is not None else "nvm.remap is off")
                 return f"{bad} mass cell(s) inverted or tangled ({why})"
         return None
+
+    # ------------------------------------------------------------------ open edges
+    def _exchange(self, state) -> bool:
+        """Buffer nodes join the flow and flow nodes join an outflow buffer (their water counted in and
+        out), outflow buffer nodes far enough out are dropped with their cells, new inflow rows are
+        made. Returns True when the nodes changed."""
+        change = self.buffers.exchange(state.position, state.volume, self.frame_of)
+        if change is None:
+            return False
+        self.frame_of = change.frame_of
+        state.boundary = self._boundary_codes()
+        if np.all(change.keep) and not change.new_rows:   # nodes only changed sides: same cells
+            self._update_depth(state)
+            return True
+        if not np.all(change.keep):
+            keep = change.keep
+            self.mass = self.mass.restrict(keep, self.domain.vertices)
+            state.take(keep)
+            self.node_kind, self.frame_of = self.node_kind[keep], self.frame_of[keep]
+            if self.column_of is not None:
+                self.column_of = self.column_of[keep]
+            self.corner_position = self.corner_position[keep]
+            self.reference_spacing = self.reference_spacing[keep]
+        for k, piston in change.new_rows:
+            frame = self.buffers.frames[k]
+            pos, vertices, vertex_kind, polygons, owners = self.buffers.inflow_row(k, piston, self.mass,
+                                                                                   self.domain.vertices)
+            self.mass = self.mass.extended(vertices, vertex_kind, polygons, state.n + owners, self.domain.vertices)
+            n_new = len(pos)
+            ids = self.buffers.next_id + np.arange(n_new)
+            self.buffers.next_id += n_new
+            state.append(pos, np.tile(frame.normal_velocity * frame.normal, (n_new, 1)), np.zeros(n_new),
+                         np.full(n_new, frame.depth), self.bed_field(pos), ids, np.full(n_new, BUFFER_IN))
+            self.node_kind = np.concatenate([self.node_kind, node_kinds(pos, self.domain, self.spacing)])
+            self.frame_of = np.concatenate([self.frame_of, np.full(n_new, k)])
+            if self.column_of is not None:
+                self.column_of = np.concatenate([self.column_of, np.full(n_new, self.column_of.max() + 1)])
+            self.corner_position = np.concatenate([self.corner_position, pos])
+            self.reference_spacing = np.concatenate([self.reference_spacing, np.full(n_new, self.spacing)])
+        state.boundary = self._boundary_codes()
+        self.tri = None
+        self._geometry(state)
+        self._update_depth(state)
+        self._prev_position = state.position.copy()
+        return True
+
+    def open_flow(self) -> dict | None:
+        """Water through the open edges (summary.json), None without them."""
+        return self.buffers.report() if self.buffers is not None else None
 
     # ------------------------------------------------------------------ adaptivity (SPEC §3, 6.5)
     def adapt(self, state):
@@ -281,6 +393,8 @@ class NVMSolver:
         the farthest neighbour. Only interior nodes adapt. The volumes are then remapped onto
         the new Voronoi cells, which conserves the total exactly. Returns True when nodes changed.
         """
+        if self.buffers is not None:
+            return self._exchange(state)
         if not self.params.adapt or self.wet_edge:
             return False
         ratio, nearest, farthest = _distance_ratio(state.position, self.tri.nbr_offsets, self.tri.nbrs,
@@ -340,22 +454,24 @@ class NVMSolver:
         the domain, and on dry land: outside every mass cell)."""
         points = np.ascontiguousarray(points, dtype=float)
         _, nearest = cKDTree(state.position).query(points)
-        inside = self.domain.contains(points)
+        inside = self.physical.contains(points)
         out = np.zeros(len(points))
         if self.wet_edge:
             owner = self.mass.owner_at(points)
             inside &= owner >= 0
         if not np.any(inside):
             return out
-        if not self.wet_edge:
+        if not self.fixed_cells:
             out[inside] = interpolate_fields(self.tri, points[inside], self._start_triangles(nearest[inside]),
                                              state.depth, self.mode)
             return out
         values = interpolate_fields(self.tri, points[inside], self._start_triangles(nearest[inside]),
                                     state.depth, self.mode, outside_ok=True)
-        # at the wet edge a point may lie beyond the nodes' triangulation: its own cell's depth there
+        # beyond the nodes' triangulation (at the wet edge, or between an inflow edge and its buffer
+        # row) the depth of the point's own cell, or of the nearest node
         beyond = ~np.isfinite(values)
-        values[beyond] = state.depth[owner[inside][beyond]]
+        fallback = owner if self.wet_edge else nearest
+        values[beyond] = state.depth[fallback[inside][beyond]]
         out[inside] = values
         return out
 
@@ -363,7 +479,7 @@ class NVMSolver:
         """The Voronoi cells (with dry land: the mass cells, which end at the wet edge) as polygons with
         their node's values, for the `<name>_cells` series."""
         c = self.cells
-        if self.wet_edge:
+        if self.fixed_cells:
             m = self.mass
             points, owner, sizes = m.vertices[m.vert_index], m.poly_owner, np.diff(m.poly_vert)
         else:
