@@ -1,6 +1,6 @@
 """Full runs of the bundled cases: wall time, particle-steps per second and error figures.
 
-    python benchmarks/bench_cases.py [CASE ...] [--threads N] [--set KEY=VALUE ...]
+    python benchmarks/bench_cases.py [CASE ...] [--method sph|nvm] [--threads N] [--set KEY=VALUE ...]
 
 Each case runs through the CLI in a fresh process (outputs under runs/bench/), so the
 figures are those a user sees; compilation is excluded (it is reported apart as
@@ -24,6 +24,7 @@ def main() -> None:
     ap.add_argument("cases", nargs="*", default=DEFAULT)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--set", dest="overrides", action="append", default=[])
+    ap.add_argument("--method", choices=("sph", "nvm"), default=None, help="override each case's method")
     args = ap.parse_args()
     exe = Path(sys.executable).with_name("shallowsim")
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
@@ -35,6 +36,8 @@ def main() -> None:
         cmd = [str(exe), "run", name, "--out", str(out), "--quiet", "--threads", str(args.threads)]
         for item in args.overrides:
             cmd += ["--set", item]
+        if args.method:
+            cmd += ["--method", args.method]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         summary = json.loads((out / "summary.json").read_text())
         errors = ", ".join(f"{k} {v:.3g}" for k, v in (summary.get("errors") or {}).items()

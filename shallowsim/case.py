@@ -375,7 +375,8 @@ def _parse_particles(d: dict, domain: Domain, method: str) -> ParticleSpec:
     if has_spacing == has_count:
         _fail("particles", "give exactly one of spacing or count")
     # NVM's default is hex: a square lattice is degenerate for Voronoi (four cocircular nodes a vertex)
-    default_layout = "hex" if method == "nvm" and domain.dim == 2 else "square"
+    # (with open edges NVM needs rows of nodes along them: square)
+    default_layout = "hex" if method == "nvm" and domain.dim == 2 and not domain.open_edges else "square"
     layout = _choice(p, "layout", "particles", ("square", "hex", "polar"), default_layout)
     count = None
     if has_spacing:

@@ -630,8 +630,11 @@ def test_set_invalid_key_path(case_file):
 
 
 def test_method_override(case_file):
-    with pytest.raises(CaseError, match=r"^method: nvm needs a 2D domain"):   # case_file is 1D
-        load_case(case_file, [], "nvm")
+    lowered = load_case(case_file, [], "nvm")   # case_file is 1D: NVM solves it as a channel
+    spacing = lowered.particles.spacing
+    assert lowered.dim == 2 and lowered.domain.along_x_only and lowered.particles.layout == "square"
+    assert np.allclose(lowered.domain.bounds[1][1], 4 * spacing)
+    assert any("solved as a channel 4 spacings" in w for w in lowered.warnings)
     two_d = ["domain.rectangle={x: [0, 10], y: [0, 2]}", "initial.depth=1.0", "reference=null"]
     assert load_case(case_file, two_d, "nvm").method == "nvm"
     assert load_case(case_file, two_d + ["method=nvm"]).method == "nvm"

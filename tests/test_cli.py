@@ -111,12 +111,13 @@ def test_malformed_set(runner):
                      "time.end: must be a number, got the text 'ten'")
 
 
-def test_method_nvm_needs_a_2d_domain(runner, tmp_path):
-    for command in ("check", "run"):
-        extra = ["--out", tmp_path / "out"] if command == "run" else []
-        assert_bad_input(invoke(runner, command, "dambreak_1d_sph", "--method", "nvm", *extra),
-                         "method: nvm needs a 2D domain")
-    assert not (tmp_path / "out").exists()
+def test_method_nvm_runs_a_1d_case_as_a_channel(runner, tmp_path):
+    result = invoke(runner, "run", *SMALL_RUN, "--method", "nvm", "--out", tmp_path / "out", "--quiet")
+    assert result.exit_code == 0, result.stderr
+    assert "solved as a channel 4 spacings" in result.stderr      # said, as a warning
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["method"] == "nvm" and summary["status"] == "completed"
+    assert summary["volume_relative_change"] == 0.0 and summary["settings"]["layout"] == "square"
 
 
 def test_out_is_not_a_folder(runner, tmp_path):

@@ -7,13 +7,15 @@ in their mass cells is not counted as the domain's.
 - Inflow: the row of nodes nearest the edge is the buffer. Its cells' back edges (the
   *piston*, free vertices that move with the row) sweep into the domain at the inflow
   velocity. Once the piston is a spacing in, the row joins the flow with the water its cells
-  hold (depth x area: that volume enters), and a new buffer row is made in the gap: one node
-  per lane at half the gap, its cells the quadrilaterals between the piston and the edge.
+  hold (depth x area: that volume enters), and a new buffer row is made in the gap: for each
+  piston segment a quadrilateral cell between it and the edge and a node half-way in (the end
+  ones on the walls), so every row keeps the lanes of the first.
 - Outflow: buffer rows lie beyond the edge, in a strip added to the domain. A node that
   crosses the edge joins them with its water (that volume leaves), and a buffer node more than
   two spacings out is dropped with its cells.
 
-The walls next to an open edge must run along its normal, so that the strips continue them.
+The walls next to an open edge must run along its normal, so that the strips continue them, the
+edge must lie along x or y and the lattice be square (rows of nodes along the edge).
 """
 from __future__ import annotations
 
@@ -57,6 +59,9 @@ class NodeBuffers(OpenEdges):
                 if abs(direction @ frame.tangent) > 1e-9:
                     raise CaseError(f"domain.boundaries: nvm needs the walls next to open edge {k} at right "
                                     f"angles to it (edge {neighbour} is not)")
+            if min(abs(frame.tangent[0]), abs(frame.tangent[1])) > 1e-9:
+                raise CaseError(f"domain.boundaries: nvm needs open edges along x or y (the lattice's rows), "
+                                f"edge {k} is slanted")
         self.physical = domain
         self.extended = _with_strips(domain, {f.spec.index: STRIP_DEPTH * spacing for f in self.frames})
         # the water at t = 0: the domain and the outflow buffers' rows
@@ -64,7 +69,7 @@ class NodeBuffers(OpenEdges):
                                                  if f.spec.kind == "outflow"})
         self.row_offset = {}    # inflow frame -> distance of its buffer row from the piston
         self.rows_in = 0
-        self.rows_dropped = 0
+        self.nodes_dropped = 0
         self.next_id = 0
 
     def lanes(self, frame) -> np.ndarray:
@@ -144,7 +149,7 @@ class NodeBuffers(OpenEdges):
             if new_rows or must_drop:
                 gone = mine[out[mine] > DROP_AT * self.spacing]
                 keep[gone] = False
-                self.rows_dropped += len(gone)
+                self.nodes_dropped += len(gone)
             left = np.nonzero(in_flow & (out > 0) & frame.facing(position))[0]
             frame_of[left] = k
             self.volume_out += float(np.sum(volume[left]))
@@ -153,12 +158,13 @@ class NodeBuffers(OpenEdges):
             return None
         return Exchange(frame_of, keep, new_rows)
 
-    def inflow_row(self, k: int, piston: float, mass: MassCells, domain_vertices: np.ndarray):
+    def inflow_row(self, k: int, piston: float, mass: MassCells):
         """A new buffer row for inflow frame k whose piston is `piston` in from the edge.
 
         Returns (node positions, new vertices, their kinds, polygons, the row node owning each):
-        one quadrilateral per piston segment between the piston and the edge, owned by the
-        lane node nearest its middle; polygon vertex numbers count the new vertices after the
+        one quadrilateral per piston segment between the piston and the edge, each with its own
+        node half-way in, at the segment's middle (the two end ones on the walls), so the rows
+        keep the lanes of the first; polygon vertex numbers count the new vertices after the
         existing ones.
         """
         frame = self.frames[k]
@@ -169,19 +175,18 @@ class NodeBuffers(OpenEdges):
         n_old = len(mass.vertices)
         foot = frame.origin + along[on_piston, None] * frame.tangent   # the piston vertices on the edge
         foot_kind = np.where(mass.kind[on_piston] >= 0, mass.kind[on_piston], INTERIOR)
-        lanes = self.lanes(frame)
-        polygons, owners = [], []
-        for a in range(len(on_piston) - 1):
-            # counter-clockwise: (tangent, inward normal) is right-handed
-            polygons.append(np.array([n_old + a, n_old + a + 1, on_piston[a + 1], on_piston[a]]))
-            middle = 0.5 * (along[on_piston[a]] + along[on_piston[a + 1]])
-            owners.append(int(np.argmin(np.abs(lanes - middle))))
+        # counter-clockwise: (tangent, inward normal) is right-handed
+        polygons = [np.array([n_old + a, n_old + a + 1, on_piston[a + 1], on_piston[a]])
+                    for a in range(len(on_piston) - 1)]
+        offsets = 0.5 * (along[on_piston[:-1]] + along[on_piston[1:]])
+        offsets[0], offsets[-1] = 0.0, frame.length          # the end nodes on the walls
         self.row_offset[k] = 0.5 * piston
         self.rows_in += 1
-        return (self._row(frame, 0.5 * piston), foot, foot_kind, polygons, np.array(owners, dtype=np.int64))
+        position = frame.origin + offsets[:, None] * frame.tangent + 0.5 * piston * frame.normal
+        return position, foot, foot_kind, polygons, np.arange(len(polygons))
 
     def report(self) -> dict:
-        return {**super().report(), "rows_in": self.rows_in, "nodes_dropped": self.rows_dropped}
+        return {**super().report(), "rows_in": self.rows_in, "nodes_dropped": self.nodes_dropped}
 
 
 def node_kinds(position: np.ndarray, domain: Domain, spacing: float) -> np.ndarray:

@@ -83,6 +83,8 @@ class NVMSolver:
             if params.adapt:
                 raise CaseError("nvm.adapt: not available with open edges (their buffer rows change the nodes)")
             domain = self.buffers.extended   # the nodes' domain: strips beyond the open edges
+        if domain.along_x_only and params.adapt:
+            raise CaseError("nvm.adapt: not available for a 1D case (its cross-sections move as one)")
         self.params = params
         self.domain = domain
         self.bed_field = bed
@@ -108,6 +110,10 @@ class NVMSolver:
     def seed(self, case) -> ParticleState:
         """Nodes on every wall (corners included) and an interior lattice; depth from the initial state."""
         s = case.particles.spacing
+        layout = case.particles.layout or "hex"
+        if self.buffers is not None and layout != "square":
+            raise CaseError(f"particles.layout: nvm's open edges need the square lattice (rows of nodes along "
+                            f"the edge), got {layout}")
         bpos, _, _ = boundary_nodes(self.physical, s)
         if self.physical.along_x_only:   # columns of nodes at the walls' nodes: each column moves as one
             (a, y0), (b, y1) = self.physical.bounds
@@ -115,8 +121,7 @@ class NVMSolver:
             lanes = np.arange(y0 + 0.5 * s, y1 - 0.25 * s, s)
             inner = np.column_stack([np.repeat(columns, len(lanes)), np.tile(lanes, len(columns))])
         else:
-            inner = interior_lattice(self.physical, s, case.particles.layout or "hex", case.particles.center,
-                                     self.params.jitter)
+            inner = interior_lattice(self.physical, s, layout, case.particles.center, self.params.jitter)
         pos = np.concatenate([bpos, inner])
         frame_of = np.full(len(pos), -1, dtype=np.int64)
         if self.buffers is not None:
@@ -260,8 +265,9 @@ class NVMSolver:
             # (7.9): viscous flux Pi/2 per unit depth on the Voronoi cell, pressure g eta~
             acc = -self.g * self.gradient(eta) + force / (state.depth * cells.area)[:, None]
         if self.column_of is not None:   # 1D: each cross-section moves as one, with its total force
-            total = np.bincount(self.column_of, acc[:, 0] * state.volume) / np.bincount(self.column_of, state.volume)
-            acc[:, 0] = total[self.column_of]
+            force_x = np.bincount(self.column_of, acc[:, 0] * state.volume)
+            volume = np.bincount(self.column_of, state.volume)   # 0 for the dropped sections
+            acc[:, 0] = (force_x / np.where(volume > 0, volume, 1.0))[self.column_of]
         self._constrain_vectors(acc)
         acc[self.frame_of >= 0] = 0.0     # buffer nodes move with their edge's state
         self._prev_position = state.position.copy()
@@ -359,8 +365,7 @@ class NVMSolver:
             self.reference_spacing = self.reference_spacing[keep]
         for k, piston in change.new_rows:
             frame = self.buffers.frames[k]
-            pos, vertices, vertex_kind, polygons, owners = self.buffers.inflow_row(k, piston, self.mass,
-                                                                                   self.domain.vertices)
+            pos, vertices, vertex_kind, polygons, owners = self.buffers.inflow_row(k, piston, self.mass)
             self.mass = self.mass.extended(vertices, vertex_kind, polygons, state.n + owners, self.domain.vertices)
             n_new = len(pos)
             ids = self.buffers.next_id + np.arange(n_new)
@@ -436,6 +441,7 @@ class NVMSolver:
         next_id = int(state.particle_id.max()) + 1
         state.particle_id = np.concatenate([state.particle_id[keep], next_id + np.arange(len(split))])
         self.node_kind = np.concatenate([self.node_kind[keep], np.full(len(split), INTERIOR_NODE)])
+        self.frame_of = np.full(len(self.node_kind), -1, dtype=np.int64)   # no open edges with adapt
         self.corner_position = np.concatenate([self.corner_position[keep], new_pos])
         self.reference_spacing = np.concatenate([self.reference_spacing[keep], self.reference_spacing[split]])
         state.boundary = (self.node_kind != INTERIOR_NODE).astype(np.int8)
