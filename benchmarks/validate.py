@@ -6,8 +6,8 @@
 under OUT/work/ (not kept in the repository), in parallel worker processes with one numba
 thread each; then OUT/figures/<case>_<method>/ gets the profile and plan-view PNGs and
 OUT/REPORT.md the table: error figures against the reference, volume change, wall time,
-particle-steps/s, and the pictures. A combination that cannot run (NVM on a 1D case) or fails
-is reported in the table, not fatal.
+particle-steps/s, and the pictures. A combination that cannot run or fails is reported in the
+table, not fatal (NVM runs a 1D case as a channel four spacings wide).
 """
 from __future__ import annotations
 
