@@ -33,6 +33,11 @@ class OpenEdge:
     hydrograph: np.ndarray | None = None   # inflow: (K, 2) table of (t, q), linear in between
     depth: float | None = None             # inflow: imposed when supercritical; outflow: imposed depth
     # outflow with depth None is `free` (transmissive): the interior state leaves unchanged
+    label: int | None = None               # the edge's number as the case file gives it (for messages)
+
+    @property
+    def name(self) -> str:
+        return f"edge {self.label if self.label is not None else self.index}"
 
     def discharge_at(self, t: float) -> float:
         if self.hydrograph is not None:

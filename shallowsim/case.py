@@ -331,7 +331,7 @@ def _parse_boundaries(value, nedges: int):
                 _fail(f"{path}.edges", f"edge {e} is given twice")
             kinds[e] = edge_kind
             if edge_kind != "wall":
-                open_edges.append(OpenEdge(e, edge_kind, **settings))
+                open_edges.append(OpenEdge(e, edge_kind, **settings, label=e))
     return kinds, open_edges
 
 

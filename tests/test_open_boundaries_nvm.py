@@ -101,7 +101,7 @@ def test_bump_subcritical_steady_state():
 @pytest.mark.slow
 @pytest.mark.parametrize("name, depth_tolerance", [
     ("bump_subcritical", 0.005),     # measured 0.084 % (SPH 0.24 %), discharge within 0.29 %
-    ("bump_transcritical", 0.01),    # measured 0.059 % (SPH 0.37 %), discharge within 0.53 %
+    ("bump_transcritical", 0.01),    # measured 0.059 % (SPH 0.37 %), discharge within 0.49 %
     ("bump_shock", 0.01),            # measured 0.41 % (SPH 0.55 %), jump at 11.79 m (exact 11.666)
 ])
 def test_bump_steady_states_at_the_issue_resolution(name, depth_tolerance):
@@ -164,6 +164,13 @@ def test_errors_name_the_problem(tmp_path):
         hexagons = CHANNEL.replace("interval: [0, 5]", "rectangle: {x: [0, 5], y: [0, 1]}") \
             .replace("edges: [0]", "edges: [3]").replace("spacing: 0.25}", "spacing: 0.25, layout: hex}")
         simulation.prepare(load_case(_write(tmp_path, hexagons), []))
+    dry_outflow = CHANNEL.replace("initial: {free_surface: 1.0}",
+                                  "initial: {depth: {type: dam_break, position: 2.5, upstream: 1.0, downstream: 0}}")
+    with pytest.raises(CaseError, match=r"^domain.boundaries: nvm needs water along open edge 1 at t = 0"):
+        simulation.prepare(load_case(_write(tmp_path, dry_outflow), []))
+    dry_inflow = dry_outflow.replace("upstream: 1.0, downstream: 0", "upstream: 0, downstream: 1.0")
+    with pytest.raises(CaseError, match=r"^domain.boundaries: nvm needs water along open edge 0 at t = 0"):
+        simulation.prepare(load_case(_write(tmp_path, dry_inflow), []))
     with pytest.raises(CaseError, match=r"^nvm.momentum: open edges need the compatible form"):
         simulation.prepare(load_case(_write(tmp_path, CHANNEL + "    nvm: {momentum: source}\n"), []))
 

@@ -116,16 +116,23 @@ class MassCells:
         mc = cls(vertices, kind, poly_owner, poly_vert, vert_index, hint, np.asarray(reference_area, dtype=float),
                  free)
         if np.any(free):
-            free_ids = np.nonzero(free)[0]
-            on_free = free[vert_index]
-            n_nodes = int(poly_owner.max()) + 1
-            # (vertex, node) once each, sorted by vertex
-            code = np.unique(vert_index[on_free] * n_nodes + owner_of[on_free])
-            vertex, node = code // n_nodes, code % n_nodes
-            counts = np.bincount(vertex, minlength=len(vertices))[free_ids]
-            mc.free_weights = (free_ids, np.concatenate([[0], np.cumsum(counts)]), node,
-                               1.0 / np.repeat(counts, counts))
+            mc.free_weights = mc.owner_mean(free)
         return mc
+
+    def owner_mean(self, which: np.ndarray, counted: np.ndarray | None = None) -> tuple:
+        """(vertices, offsets, nodes, weights): each vertex in the mask `which` as the mean of the nodes
+        whose cells it bounds (only those in the node mask `counted`, when given; each vertex needs one)."""
+        owner_of = np.repeat(self.poly_owner, np.diff(self.poly_vert))
+        take = which[self.vert_index]
+        if counted is not None:
+            take &= counted[owner_of]
+        n_nodes = int(self.poly_owner.max()) + 1
+        # (vertex, node) once each, sorted by vertex
+        code = np.unique(self.vert_index[take] * n_nodes + owner_of[take])
+        vertex, node = code // n_nodes, code % n_nodes
+        ids = np.nonzero(which)[0]
+        counts = np.bincount(vertex, minlength=len(self.vertices))[ids]
+        return ids, np.concatenate([[0], np.cumsum(counts)]), node, 1.0 / np.repeat(counts, counts)
 
     def owner_at(self, points: np.ndarray) -> np.ndarray:
         """The node whose cell contains each point, -1 if none (a bucket grid of the cells' bounding boxes)."""

@@ -4,9 +4,9 @@ The nodes next to an open edge form a buffer: their velocity is the edge's norma
 and their depth its boundary depth (characteristic theory, `boundaries.py`), and the water
 in their mass cells is not counted as the domain's.
 
-- Inflow: the row of nodes nearest the edge is the buffer. Its cells' back edges (the
-  *piston*, free vertices that move with the row) sweep into the domain at the inflow
-  velocity. Once the piston is a spacing in, the row joins the flow with the water its cells
+- Inflow: the row of nodes nearest the edge is the buffer. It moves as a block: all its cells'
+  vertices follow its own nodes, and its cells' back edges (the *piston*) sweep into the
+  domain at the inflow velocity, so the row brings exactly the water the piston swept. Once the piston is a spacing in, the row joins the flow with the water its cells
   hold (depth x area: that volume enters), and a new buffer row is made in the gap: for each
   piston segment a quadrilateral cell between it and the edge and a node half-way in (the end
   ones on the walls), so every row keeps the lanes of the first.
@@ -49,19 +49,18 @@ class NodeBuffers(OpenEdges):
         super().__init__(domain, spacing, g)
         m = len(domain.vertices)
         for frame in self.frames:
-            k = frame.spec.index
+            k, name = frame.spec.index, frame.spec.name
             for neighbour in ((k - 1) % m, (k + 1) % m):
                 if domain.edge_kinds[neighbour] != "wall":
-                    raise CaseError(f"domain.boundaries: nvm needs walls on both sides of open edge {k}, "
-                                    f"edge {neighbour} is {domain.edge_kinds[neighbour]}")
+                    raise CaseError(f"domain.boundaries: nvm needs walls on both sides of open {name}")
                 p0, p1, _ = domain.edges()[neighbour]
                 direction = (p1 - p0) / np.linalg.norm(p1 - p0)
                 if abs(direction @ frame.tangent) > 1e-9:
-                    raise CaseError(f"domain.boundaries: nvm needs the walls next to open edge {k} at right "
-                                    f"angles to it (edge {neighbour} is not)")
+                    raise CaseError(f"domain.boundaries: nvm needs the walls next to open {name} at right "
+                                    "angles to it")
             if min(abs(frame.tangent[0]), abs(frame.tangent[1])) > 1e-9:
                 raise CaseError(f"domain.boundaries: nvm needs open edges along x or y (the lattice's rows), "
-                                f"edge {k} is slanted")
+                                f"{name} is slanted")
         self.physical = domain
         self.extended = _with_strips(domain, {f.spec.index: STRIP_DEPTH * spacing for f in self.frames})
         # the water at t = 0: the domain and the outflow buffers' rows

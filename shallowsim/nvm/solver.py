@@ -131,6 +131,12 @@ class NVMSolver:
         kind = node_kinds(pos, self.domain, s)
         depth = case.initial.depth_at(pos, case.bed)
         wet = (depth > 0) | (frame_of >= 0)
+        if self.buffers is not None:
+            for frame in self.buffers.frames:
+                inside, _ = frame.coordinates(pos)
+                if not np.any((depth > 0) & (inside > 0) & (inside < s) & frame.facing(pos)):
+                    raise CaseError(f"domain.boundaries: nvm needs water along open {frame.spec.name} "
+                                    "at t = 0 (no wet-edge rows at open edges)")
         if not np.any(wet & (frame_of < 0)):
             raise CaseError("initial: no water in the domain (every node is dry)")
         self.wet_edge = not np.all(wet)
@@ -223,13 +229,30 @@ class NVMSolver:
         if mass.free is None or not np.any(mass.free):
             self.vertex_weights = weights(self.tri, mass.vertices, self._start_triangles(mass.hint_node), self.mode)
             return
-        inner = np.nonzero(~mass.free)[0]
+        parts, by_owners = [mass.free_weights], mass.free
+        inflow = self._inflow_buffer_nodes()
+        if np.any(inflow):
+            # an inflow buffer row moves as a block with its edge: its cells' vertices follow its nodes
+            # only, so each row carries in exactly the water its piston swept
+            owner_of = np.repeat(mass.poly_owner, np.diff(mass.poly_vert))
+            rigid = np.zeros(len(mass.vertices), dtype=bool)
+            rigid[mass.vert_index[inflow[owner_of]]] = True
+            parts = [mass.owner_mean(rigid, inflow), mass.owner_mean(mass.free & ~rigid)]
+            by_owners = mass.free | rigid
+        inner = np.nonzero(~by_owners)[0]
         inner_weights = weights(self.tri, mass.vertices[inner], self._start_triangles(mass.hint_node[inner]),
                                 self.mode)
-        free, free_offsets, free_nodes, free_mean = mass.free_weights
         self.vertex_weights = merge_weights(len(mass.vertices),
                                             (inner, inner_weights.offsets, inner_weights.index, inner_weights.weight),
-                                            (free, free_offsets, free_nodes, free_mean), n_nodes=state.n)
+                                            *parts, n_nodes=state.n)
+
+    def _inflow_buffer_nodes(self) -> np.ndarray:
+        inflow = np.zeros(len(self.frame_of), dtype=bool)
+        if self.buffers is not None:
+            for k, frame in enumerate(self.buffers.frames):
+                if frame.spec.kind == "inflow":
+                    inflow |= self.frame_of == k
+        return inflow
 
     def _remap(self, state) -> None:
         """Volumes onto the current Voronoi cells, conservatively; they become the new mass cells."""
