@@ -119,6 +119,13 @@ def _segment_distance(points, vertices, use_edge):
     return out
 
 
+def distance_to_edges(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Distance of each 2D point to the nearest edge of the closed polygon `vertices`."""
+    vertices = np.ascontiguousarray(vertices, dtype=float)
+    return _segment_distance(np.ascontiguousarray(points, dtype=float), vertices,
+                             np.ones(len(vertices), dtype=np.bool_))
+
+
 def clip_to_convex(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
     """Sutherland–Hodgman: the part of polygon `subject` (any shape) inside convex CCW polygon `clip`.
 
@@ -216,8 +223,7 @@ class Domain:
     # ------------------------------------------------------------------ walls
     def edge_distance(self, position: np.ndarray) -> np.ndarray:
         """Distance of each 2D point to the nearest domain edge, whatever its kind."""
-        return _segment_distance(np.ascontiguousarray(position), self.vertices,
-                                 np.ones(len(self.vertices), dtype=np.bool_))
+        return distance_to_edges(position, self.vertices)
 
     def wall_distance(self, position: np.ndarray) -> np.ndarray:
         """Distance of each point to the nearest wall edge (inf when the domain has no walls)."""

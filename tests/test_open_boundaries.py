@@ -143,24 +143,26 @@ def test_uniform_flow_on_a_slope_reaches_normal_depth(tmp_path):
     assert np.max(np.abs(discharge / 0.5 - 1.0)) <= 0.01  # measured 0.37 %
 
 
+CHANNEL_2D = """
+    name: channel_2d
+    method: sph
+    time: {end: 5.0, cfl: 0.4}
+    domain:
+      polygon: [[0, 0], [0, 1], [25, 1], [25, 0]]
+      boundaries:
+        - {edges: [0], kind: inflow, discharge: 4.42}
+        - {edges: [2], kind: outflow, depth: 2.0}
+    particles: {spacing: 0.25}
+    bed: {type: bump, center: 10, height: 0.2, half_width: 2}
+    initial: {free_surface: 2.0, velocity: [2.21, 0]}
+"""
+
+
 def test_open_edges_of_a_2d_channel(tmp_path):
     """Inflow and outflow on the short edges of a 25 m x 1 m channel (written clockwise): particles
     enter and leave by lanes, none crosses a wall, and the volume balance is round-off."""
-    text = """
-        name: channel_2d
-        method: sph
-        time: {end: 5.0, cfl: 0.4}
-        domain:
-          polygon: [[0, 0], [0, 1], [25, 1], [25, 0]]
-          boundaries:
-            - {edges: [0], kind: inflow, discharge: 4.42}
-            - {edges: [2], kind: outflow, depth: 2.0}
-        particles: {spacing: 0.25}
-        bed: {type: bump, center: 10, height: 0.2, half_width: 2}
-        initial: {free_surface: 2.0, velocity: [2.21, 0]}
-    """
     path = tmp_path / "channel.yaml"
-    path.write_text(textwrap.dedent(text))
+    path.write_text(textwrap.dedent(CHANNEL_2D))
     case, prep, initial_volume = _run(path)
     state = prep.state
     balance, flow = _balance(prep, initial_volume)

@@ -5,9 +5,9 @@ import textwrap
 import numpy as np
 import pytest
 from conftest import run_case
+from test_open_boundaries import CHANNEL_2D, _balance, _steady_profile
 
 from shallowsim import reference, simulation
-from shallowsim.analysis import bump_params
 from shallowsim.case import CaseError, load_case
 from shallowsim.state import BUFFER_IN, BUFFER_OUT
 
@@ -34,8 +34,7 @@ def _write(tmp_path, text):
 def _run(path_or_name, overrides=()):
     case, prep, result, initial_volume = run_case(path_or_name, list(overrides), "nvm")
     assert result.status == "completed", result.message
-    flow = prep.method.open_flow()
-    balance = prep.state.total_volume - initial_volume - flow["volume_in"] + flow["volume_out"]
+    balance, flow = _balance(prep, initial_volume)
     assert abs(balance) <= 1e-12 * (initial_volume + flow["volume_in"])   # measured 1e-14
     return case, prep, flow
 
@@ -79,20 +78,11 @@ def test_hydrograph_delivers_its_volume(tmp_path):
     assert np.all(prep.state.depth > 0) and np.all(np.isfinite(prep.state.velocity))
 
 
-def _bump_profile(case, prep):
-    """Fluid nodes: x, depth, discharge, and the analytic steady solution there."""
-    state = prep.state
-    fluid = state.fluid
-    x = state.position[fluid, 0]
-    exact = reference.bump_steady(x, bump_params(case), case.g)
-    return x, state.depth[fluid], state.depth[fluid] * state.velocity[fluid, 0], exact
-
-
 def test_bump_subcritical_steady_state():
     """bump_subcritical at 0.25 m, 30 s (the issue's 0.1 m, 200 s run is in the slow suite):
     measured L1 0.25 %, discharge within 0.85 %."""
     case, prep, flow = _run("bump_subcritical", ["particles.spacing=0.25", "time.end=30", "time.output_interval=30"])
-    x, depth, discharge, exact = _bump_profile(case, prep)
+    x, depth, discharge, exact = _steady_profile(case, prep)
     assert np.max(np.abs(discharge - exact.discharge)) <= 0.02 * exact.discharge
     assert np.sum(np.abs(depth - exact.depth)) / np.sum(exact.depth) <= 0.005
     assert flow["volume_in"] == pytest.approx(exact.discharge * 4 * 0.25 * 30, rel=0.01)
@@ -107,7 +97,7 @@ def test_bump_subcritical_steady_state():
 def test_bump_steady_states_at_the_issue_resolution(name, depth_tolerance):
     """The bump cases as bundled (0.1 m, 200 s) with NVM (make test-slow; 8 to 17 minutes each)."""
     case, prep, flow = _run(name)
-    x, depth, discharge, exact = _bump_profile(case, prep)
+    x, depth, discharge, exact = _steady_profile(case, prep)
     assert np.sum(np.abs(depth - exact.depth)) / np.sum(exact.depth) <= depth_tolerance
     assert flow["volume_in"] == pytest.approx(exact.discharge * 4 * 0.1 * 200, rel=0.01)
     if not np.isfinite(exact.jump_position):
@@ -129,20 +119,7 @@ def test_bump_steady_states_at_the_issue_resolution(name, depth_tolerance):
 def test_open_edges_of_a_2d_channel(tmp_path):
     """Inflow and outflow on the short edges of a 25 m x 1 m channel written clockwise (the edges are
     renumbered), over the bump: rows come in and leave, nodes stay in their channel, balance exact."""
-    text = """
-        name: channel_2d
-        method: nvm
-        time: {end: 5.0, cfl: 0.4}
-        domain:
-          polygon: [[0, 0], [0, 1], [25, 1], [25, 0]]
-          boundaries:
-            - {edges: [0], kind: inflow, discharge: 4.42}
-            - {edges: [2], kind: outflow, depth: 2.0}
-        particles: {spacing: 0.25}
-        bed: {type: bump, center: 10, height: 0.2, half_width: 2}
-        initial: {free_surface: 2.0, velocity: [2.21, 0]}
-    """
-    case, prep, flow = _run(_write(tmp_path, text))
+    case, prep, flow = _run(_write(tmp_path, CHANNEL_2D))   # SPH's case, run with method nvm
     state = prep.state
     assert case.particles.layout == "square"                  # the default with open edges
     assert flow["rows_in"] >= 40 and flow["particles_out"] > 100

@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
+from ..geometry import distance_to_edges
 from .geometry import MAXV, VoronoiCells
 
 INTERIOR = -1
@@ -222,20 +223,10 @@ def _free_vertices(poly_vert, vert_index, vertices, domain_vertices) -> np.ndarr
         return free
     mid = 0.5 * (vertices[a[lone]] + vertices[b[lone]])
     span = float(np.max(np.ptp(domain_vertices, axis=0)))
-    on_wall = _boundary_distance(mid, domain_vertices) <= 1e-9 * span
+    on_wall = distance_to_edges(mid, domain_vertices) <= 1e-9 * span
     free[a[lone][~on_wall]] = True
     free[b[lone][~on_wall]] = True
     return free
-
-
-def _boundary_distance(points, domain_vertices) -> np.ndarray:
-    out = np.full(len(points), np.inf)
-    m = len(domain_vertices)
-    for k in range(m):
-        p0, e = domain_vertices[k], domain_vertices[(k + 1) % m] - domain_vertices[k]
-        t = np.clip((points - p0) @ e / (e @ e), 0.0, 1.0)
-        out = np.minimum(out, np.linalg.norm(points - (p0 + t[:, None] * e), axis=1))
-    return out
 
 
 @njit(cache=True)
