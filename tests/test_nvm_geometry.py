@@ -809,18 +809,18 @@ def test_remap_volumes(name):
     # cells that did not move: everyone keeps its volume
     mc = mass_cells(m)
     volume = depth * mc.node_areas(n)
-    new = remap_volumes(mc, volume, m.cells, m.tri.nbr_offsets, m.tri.nbrs)
+    new = remap_volumes(mc, volume, m.cells)
     assert np.max(np.abs(new - volume) / volume) <= 1e-9
     # distorted but tiling mass cells: total conserved, each node roughly its own volume back
     mc.move(vertex_displacement(mc, m, 0.05, 3), m.domain.vertices)
     volume = depth * mc.node_areas(n)
-    new = remap_volumes(mc, volume, m.cells, m.tri.nbr_offsets, m.tri.nbrs)
+    new = remap_volumes(mc, volume, m.cells)
     assert abs(new.sum() - volume.sum()) <= 1e-12 * volume.sum()
     assert np.all(new > 0)
     assert np.max(np.abs(new - volume) / volume) <= 0.25
     assert np.median(np.abs(new - volume) / volume) <= 0.05
     # a uniform depth stays uniform: the overlay hands over exactly the overlapped areas
-    new = remap_volumes(mc, 1.5 * mc.node_areas(n), m.cells, m.tri.nbr_offsets, m.tri.nbrs)
+    new = remap_volumes(mc, 1.5 * mc.node_areas(n), m.cells)
     assert np.allclose(new, 1.5 * m.cells.area, rtol=1e-10, atol=0)
 
 
@@ -838,10 +838,10 @@ def test_remap_after_the_nodes_moved(name):
     tri, _ = geo.update(m.tri, pts, m.domain, m.convex)
     cells = geo.voronoi_cells(tri, m.packed, m.spacing)
     volume = np.random.default_rng(2).uniform(1.0, 2.0, n) * mc.node_areas(n)
-    new = remap_volumes(mc, volume, cells, tri.nbr_offsets, tri.nbrs)
+    new = remap_volumes(mc, volume, cells)
     assert abs(new.sum() - volume.sum()) <= 1e-12 * volume.sum()
     assert np.all(new > 0)
-    new = remap_volumes(mc, 0.8 * mc.node_areas(n), cells, tri.nbr_offsets, tri.nbrs)
+    new = remap_volumes(mc, 0.8 * mc.node_areas(n), cells)
     assert np.allclose(new, 0.8 * cells.area, rtol=1e-10, atol=0)
     # with an inverted cell the total is still conserved (its owner keeps what it cannot hand on)
     polys = list(mass_polygons(mc))
@@ -851,5 +851,41 @@ def test_remap_after_the_nodes_moved(name):
     disp[ids, 0] = 2 * (c[0] - mc.vertices[ids, 0]) * (mc.kind[ids] == INTERIOR)
     mc.move(disp, m.domain.vertices)
     assert mc.distorted() >= 1
-    new = remap_volumes(mc, volume, cells, tri.nbr_offsets, tri.nbrs)
+    new = remap_volumes(mc, volume, cells)
     assert abs(new.sum() - volume.sum()) <= 1e-12 * volume.sum()
+
+
+@pytest.mark.parametrize("name", ["hex", "random", "trapezoid"])
+def test_remap_with_a_gradient_is_exact_for_a_linear_depth(name):
+    """With the depth gradient the overlay takes a linear depth in each old cell (about its centroid):
+    a linear depth is handed on exactly; without it, only to first order. (Convex domains: where a
+    moved cell pokes out of a non-convex domain, its whole volume goes to the part inside.)"""
+    m = mesh(name)
+    n = m.tri.n
+    mc = mass_cells(m)
+    w = weights(m.tri, mc.vertices, np.ascontiguousarray(np.maximum(m.tri.node_tri[mc.hint_node], 0)), LAPLACE)
+    pts = displaced(m, 0.2, 8)
+    mc.move(w.apply(pts - m.points), m.domain.vertices)
+    tri, _ = geo.update(m.tri, pts, m.domain, m.convex)
+    cells = geo.voronoi_cells(tri, m.packed, m.spacing)
+    slope = np.array([0.3, -0.2]) / m.domain.bounds[1].max()
+
+    def integral(poly_vert, x, y):   # of the depth 2 + slope . x over each polygon: area h(centroid)
+        out = []
+        for p in range(len(poly_vert) - 1):
+            px, py = x[poly_vert[p]:poly_vert[p + 1]], y[poly_vert[p]:poly_vert[p + 1]]
+            cross = px * np.roll(py, -1) - np.roll(px, -1) * py
+            area = 0.5 * cross.sum()
+            cx = np.sum((px + np.roll(px, -1)) * cross) / (6 * area)
+            cy = np.sum((py + np.roll(py, -1)) * cross) / (6 * area)
+            out.append(area * (2.0 + slope @ [cx, cy]))
+        return np.array(out)
+
+    corners = mc.vertices[mc.vert_index]
+    volume = np.bincount(mc.poly_owner, integral(mc.poly_vert, corners[:, 0], corners[:, 1]), minlength=n)
+    exact = np.bincount(cells.poly_owner, integral(cells.poly_vert, cells.x, cells.y), minlength=n)
+    second = remap_volumes(mc, volume, cells, np.tile(slope, (n, 1)))
+    first = remap_volumes(mc, volume, cells)
+    assert abs(second.sum() - volume.sum()) <= 1e-12 * volume.sum()
+    assert np.max(np.abs(second - exact) / exact) <= 1e-9
+    assert np.max(np.abs(first - exact) / exact) >= 1e-5

@@ -5,6 +5,7 @@ cells form the wet edge and move with the mean of their cells' nodes (solver doc
 front is the farthest wet-edge vertex; like SPH's last particle, the last cells carry a whole
 cell of water, so the front lags Ritter's tip x0 + 2 sqrt(g h_L) t.
 """
+import copy
 import math
 
 import numpy as np
@@ -107,5 +108,114 @@ def test_beach_runup_completes_and_conserves_volume():
     assert np.all(state.depth > 0) and np.all(np.isfinite(state.velocity))
     assert np.max(np.abs(state.velocity[:, 1])) == 0.0       # the channel stands for a line
     assert reach[0] == pytest.approx(0.5, abs=0.03)           # the still shoreline at x = 110
+    assert 1.2 <= max(reach) <= 1.8
+    assert reach[-1] < max(reach) - 0.2                       # and it came back down
+
+
+def _wet_edge_distance(points, mass):
+    """Brute-force distance from each point to the old wet edge (the cells' edges used once, off the walls)."""
+    from shallowsim.nvm.masscells import _wet_edges
+    _, a, b = _wet_edges(mass.poly_vert, mass.vert_index, mass.vertices,
+                         np.array([[0.0, 0.0], [1000.0, 0.0], [1000.0, 20.0], [0.0, 20.0]]))
+    pa, pb = mass.vertices[a][None], mass.vertices[b][None]
+    edge = pb - pa
+    t = np.clip(np.sum((points[:, None] - pa) * edge, axis=2) / np.sum(edge * edge, axis=2), 0.0, 1.0)
+    return np.min(np.linalg.norm(points[:, None] - (pa + t[..., None] * edge), axis=2), axis=1)
+
+
+def test_wet_edge_remap_keeps_the_edge_and_the_water(ritter_channel):
+    """The remap of the mass cells at a wet edge (solver._remap_wet_edge), applied to the end state of the
+    Ritter channel: the volume is conserved to round-off, every node keeps some water, the new cells
+    tile an area within 1 % of the old wet area, the new wet edge follows the old one (it departs from
+    it around the front nodes that ran out of their cells) and the depths are as close to Ritter's as
+    before. A front node moved further out of its cell still gets water and its own cell."""
+    case, prep, result, volume = ritter_channel
+    method, state = copy.deepcopy(prep.method), copy.deepcopy(prep.state)
+    old = copy.deepcopy(method.mass)
+    method._remap_wet_edge(state, method.mass.vertices.copy())
+    new = method.mass
+    assert state.total_volume == pytest.approx(volume, rel=1e-13)
+    assert np.all(state.volume > 0) and new.distorted() == 0
+    assert new.polygon_areas().sum() == pytest.approx(old.polygon_areas().sum(), rel=0.01)
+    distance = _wet_edge_distance(new.vertices[new.free], old) / case.particles.spacing
+    assert np.median(distance) <= 0.75 and np.max(distance) <= 3.0     # measured 0.51, 2.8
+    # the depths stay as close to Ritter's as they were (the overlay is second order: a constant depth
+    # per stretched old cell doubles the largest error, 0.34 -> 0.61 m)
+    exact = ritter(state.position[:, 0], state.time, 10.0, 500.0).depth
+    before = np.abs(prep.state.depth - exact)
+    after = np.abs(state.volume / new.node_areas(state.n) - exact)
+    assert np.mean(after) <= 1.05 * np.mean(before) and np.max(after) <= 1.1 * np.max(before)
+
+    method, state = copy.deepcopy(prep.method), copy.deepcopy(prep.state)
+    front = int(np.argmax(state.position[:, 0]))
+    state.position[front, 0] = method.mass.vertices[method.mass.free, 0].max() + 3 * case.particles.spacing
+    assert method.mass.owner_at(state.position[front][None])[0] == -1
+    method._remap_wet_edge(state, method.mass.vertices.copy())
+    assert state.total_volume == pytest.approx(volume, rel=1e-13)
+    assert np.all(state.volume > 0)
+    assert method.mass.owner_at(state.position[front][None])[0] == front
+
+
+def test_ritter_on_the_hex_lattice_remaps_its_wet_edge():
+    """On the hex lattice the staggered front folds its cells (the first at t = 2.9 s, where the run used
+    to stop); the mass cells are rebuilt at the wet edge each time and the run completes. Measured:
+    7 remaps, volume change 1e-16, E1 0.028 (the front nodes pile up 100 m behind Ritter's tip while
+    thin cells stretch on towards it), cross-channel 0.012."""
+    case, prep, result, volume = run_case("dambreak_dry_channel_sph", ["time.output_interval=20",
+                                                                       "particles.layout=hex"], method="nvm")
+    state, method = prep.state, prep.method
+    assert result.status == "completed", result.message
+    assert method.diagnostics()["remaps"] >= 1
+    assert np.all(state.depth > 0) and np.all(np.isfinite(state.velocity))
+    assert state.total_volume == pytest.approx(volume, rel=1e-13)
+    errors = reference_errors(case, method, state)
+    assert errors["E1_axis"] <= 0.035 and errors["cross_channel_deviation"] <= 0.05
+    # the rarefaction's upstream part is where Ritter puts it, to 2 % of h_L
+    x = np.linspace(320.0, 640.0, 33)
+    h = method.sample_depth(state, np.column_stack([x, np.full_like(x, 10.0)]))
+    assert np.max(np.abs(h - ritter(x, state.time, 10.0, 500.0).depth)) <= 0.2
+
+
+BEACH_CHANNEL = """
+name: beach_channel
+description: the run-up of beach_runup_sph in a 4 m wide channel, NVM (2D, its wet edge remapped)
+method: nvm
+time: {end: 40.0, cfl: 0.4, output_interval: 0.5}
+domain:
+  rectangle: {x: [0.0, 200.0], y: [0.0, 4.0]}
+particles: {spacing: 1.0, layout: square}
+bed: {type: profile, points: [[0, 0], [100, 0], [200, 5]]}
+initial:
+  free_surface: {type: dam_break, position: 50.0, upstream: 1.0, downstream: 0.5}
+"""
+
+
+def test_beach_runup_in_a_channel_completes_and_conserves_volume(tmp_path):
+    """The 1D beach run-up as a 2D channel with NVM's own wet edge (no cross-sections moving as one):
+    the bore runs up the beach and back, the cells remapped each time one tangles. Measured at 1 m:
+    46 remaps, volume change 0, the wet edge up to 1.57 m at t = 28 s (0.5 m spacing: 1.43 m; 1D NVM
+    1.37 m, SPH 1.62 m), back to 0.92 m by 40 s; 17 s."""
+    from shallowsim import simulation
+    from shallowsim.case import load_case
+    from shallowsim.integrate import run_loop
+
+    path = tmp_path / "beach_channel.yaml"
+    path.write_text(BEACH_CHANNEL)
+    case = load_case(path, [])
+    prep = simulation.prepare(case)
+    state, method = prep.state, prep.method
+    volume = state.total_volume
+    reach = []
+
+    def on_output(s):
+        edge = method.mass.vertices[method.mass.free]
+        reach.append(float(case.bed(edge[np.argmax(edge[:, 0])][None, :])[0]))
+
+    result = run_loop(state, method, case.time, g=case.g, manning=0.0, on_output=on_output)
+    assert result.status == "completed", result.message
+    assert method.diagnostics()["remaps"] >= 1
+    assert state.total_volume == pytest.approx(volume, rel=1e-13)
+    assert np.all(state.depth > 0) and np.all(np.isfinite(state.velocity))
+    assert reach[0] == pytest.approx(0.5, abs=0.05)           # the still shoreline at x = 110
     assert 1.2 <= max(reach) <= 1.8
     assert reach[-1] < max(reach) - 0.2                       # and it came back down

@@ -15,7 +15,9 @@ at the front.
 When a cell inverts, self-intersects or degenerates, the volumes are remapped
 conservatively onto the current Voronoi cells: each old cell hands its volume to
 the new cells in proportion to the area they share with it (polygon overlay), so
-the total is unchanged to round-off.
+the total is unchanged to round-off. At a wet edge the new cells are those of the
+wet nodes among dry nodes mirrored across the edge (the solver), and the overlay
+takes a linear depth in each old cell, since cells at a front are long.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, cKDTree
 
 from ..geometry import distance_to_edges
 from .geometry import MAXV, VoronoiCells
@@ -138,29 +140,73 @@ class MassCells:
     def owner_at(self, points: np.ndarray) -> np.ndarray:
         """The node whose cell contains each point, -1 if none (a bucket grid of the cells' bounding boxes)."""
         points = np.ascontiguousarray(points, dtype=float)
-        corners = self.vertices[self.vert_index]
-        starts = self.poly_vert[:-1]
-        lo = np.minimum.reduceat(corners, starts, axis=0)
-        hi = np.maximum.reduceat(corners, starts, axis=0)
-        size = max(float(np.median(np.max(hi - lo, axis=1))), 1e-300)
-        origin = np.min(lo, axis=0)
-        i0 = np.floor((lo - origin) / size).astype(np.int64)
-        i1 = np.floor((hi - origin) / size).astype(np.int64)
-        n_bucket = i1.max(axis=0) + 1
-        span = i1 - i0 + 1
-        count = span[:, 0] * span[:, 1]
-        poly = np.repeat(np.arange(len(lo)), count)
-        local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-        bx = i0[poly, 0] + local % span[poly, 0]
-        by = i0[poly, 1] + local // span[poly, 0]
-        bucket = bx * n_bucket[1] + by
+        lo, hi = _boxes(self.poly_vert, self.vertices[self.vert_index])
+        grid = _BucketGrid(lo, hi)
+        poly, bucket = grid.covering(lo, hi)
         order = np.argsort(bucket, kind="stable")
-        first = np.searchsorted(bucket[order], np.arange(n_bucket[0] * n_bucket[1] + 1))
-        return _owner_at(points, origin, size, n_bucket, first, poly[order], self.poly_vert, self.vert_index,
-                         self.vertices, self.poly_owner)
+        first = np.searchsorted(bucket[order], np.arange(grid.n_bucket[0] * grid.n_bucket[1] + 1))
+        return _owner_at(points, grid.origin, grid.size, grid.n_bucket, first, poly[order], self.poly_vert,
+                         self.vert_index, self.vertices, self.poly_owner)
+
+    def wet_edge_mirrors(self, positions: np.ndarray, domain_vertices: np.ndarray) -> np.ndarray:
+        """The owner of each wet-edge cell edge reflected across the edge's line: the dry node whose
+        Voronoi cell would end the owner's cell on that line."""
+        polygon, a, b = _wet_edges(self.poly_vert, self.vert_index, self.vertices, domain_vertices)
+        owner = self.poly_owner[polygon]
+        tangent = self.vertices[b] - self.vertices[a]
+        normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
+        offset = np.sum((positions[owner] - self.vertices[a]) * normal, axis=1)
+        return positions[owner] - 2.0 * offset[:, None] * normal
+
+    def reaching(self, positions: np.ndarray, nodes: np.ndarray) -> "MassCells":
+        """These cells with those of `nodes` each replaced by one polygon, the convex hull of its vertices
+        and its node's position (for a node that has run out of its cell; the topology is not kept)."""
+        mine = np.isin(self.poly_owner, nodes)
+        sizes = np.diff(self.poly_vert)
+        owner = [self.poly_owner[~mine]]
+        index = [self.vert_index[np.repeat(~mine, sizes)]]
+        hulls, n_vertices = [], len(self.vertices)
+        for node in nodes:
+            ids = self.vert_index[np.repeat(self.poly_owner == node, sizes)]
+            corners = np.concatenate([self.vertices[ids], positions[node][None]])
+            hull = corners[ConvexHull(corners).vertices]          # counter-clockwise
+            hulls.append(hull)
+            owner.append([node])
+            index.append(n_vertices + np.arange(len(hull)))
+            n_vertices += len(hull)
+        all_vertices = np.concatenate([self.vertices] + hulls)
+        index = np.concatenate(index).astype(np.int64)
+        sizes = np.concatenate([sizes[~mine], [len(h) for h in hulls]]).astype(np.int64)
+        poly_vert = np.concatenate([[0], np.cumsum(sizes)])
+        grown = MassCells(all_vertices, np.full(len(all_vertices), INTERIOR), np.concatenate(owner).astype(np.int64),
+                          poly_vert, index, np.zeros(len(all_vertices), dtype=np.int64), np.zeros(len(sizes)))
+        grown.reference_area = grown.polygon_areas()
+        return grown
+
+    def as_cells(self, n_points: int) -> VoronoiCells:
+        """The cells in the flat layout of Voronoi cells (polygons grouped by owner; points without a cell
+        own none), the target form of `remap_volumes`."""
+        order = np.argsort(self.poly_owner, kind="stable")
+        sizes = np.diff(self.poly_vert)[order]
+        starts = self.poly_vert[:-1][order]
+        flat = np.repeat(starts, sizes) + np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        corners = self.vertices[self.vert_index[flat]]
+        owner = self.poly_owner[order]
+        return VoronoiCells(np.searchsorted(owner, np.arange(n_points + 1)), owner,
+                            np.concatenate([[0], np.cumsum(sizes)]), corners[:, 0].copy(), corners[:, 1].copy(),
+                            np.zeros(len(flat), dtype=np.int64),
+                            np.bincount(owner, weights=self.polygon_areas()[order], minlength=n_points))
 
     def polygon_areas(self) -> np.ndarray:
         return _polygon_areas(self.poly_vert, self.vert_index, self.vertices)
+
+    def centroids(self, n_nodes: int) -> np.ndarray:
+        """The mean of each node's cell vertices (nodes without a cell: 0)."""
+        owner_of = np.repeat(self.poly_owner, np.diff(self.poly_vert))
+        count = np.maximum(np.bincount(owner_of, minlength=n_nodes), 1)
+        corners = self.vertices[self.vert_index]
+        return np.column_stack([np.bincount(owner_of, corners[:, k], n_nodes) / count for k in range(2)])
 
     def node_areas(self, n_nodes: int) -> np.ndarray:
         return np.bincount(self.poly_owner, weights=self.polygon_areas(), minlength=n_nodes)
@@ -172,6 +218,48 @@ class MassCells:
     def distorted(self) -> int:
         """Number of polygons that are inverted, self-intersecting or collapsed (< 5 % of their built area)."""
         return int(_count_bad(self.poly_vert, self.vert_index, self.vertices, self.reference_area))
+
+
+def _boxes(poly_vert: np.ndarray, corners: np.ndarray) -> tuple:
+    """Bounding boxes (lo, hi) of flat polygons whose corners are listed polygon after polygon."""
+    starts = poly_vert[:-1]
+    return np.minimum.reduceat(corners, starts, axis=0), np.maximum.reduceat(corners, starts, axis=0)
+
+
+class _BucketGrid:
+    """A uniform grid over boxes, buckets the size of the median box."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray):
+        self.size = max(float(np.median(np.max(hi - lo, axis=1))), 1e-300)
+        self.origin = np.min(lo, axis=0)
+        self.n_bucket = np.floor((np.max(hi, axis=0) - self.origin) / self.size).astype(np.int64) + 1
+
+    def covering(self, lo: np.ndarray, hi: np.ndarray) -> tuple:
+        """(box, bucket) pairs: each box with every bucket its extent touches (boxes inside the grid)."""
+        i0 = np.clip(np.floor((lo - self.origin) / self.size).astype(np.int64), 0, self.n_bucket - 1)
+        i1 = np.clip(np.floor((hi - self.origin) / self.size).astype(np.int64), 0, self.n_bucket - 1)
+        span = i1 - i0 + 1
+        count = span[:, 0] * span[:, 1]
+        box = np.repeat(np.arange(len(lo)), count)
+        local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+        bx = i0[box, 0] + local % span[box, 0]
+        by = i0[box, 1] + local // span[box, 0]
+        return box, bx * self.n_bucket[1] + by
+
+
+def _overlap_candidates(old_lo, old_hi, new_lo, new_hi) -> tuple:
+    """(old, new) pairs of polygons whose bounding boxes share a bucket, grouped by old polygon."""
+    grid = _BucketGrid(np.concatenate([old_lo, new_lo]), np.concatenate([old_hi, new_hi]))
+    new_box, new_bucket = grid.covering(new_lo, new_hi)
+    order = np.argsort(new_bucket, kind="stable")
+    new_box, new_bucket = new_box[order], new_bucket[order]
+    old_box, old_bucket = grid.covering(old_lo, old_hi)
+    left = np.searchsorted(new_bucket, old_bucket, side="left")
+    count = np.searchsorted(new_bucket, old_bucket, side="right") - left
+    pair_old = np.repeat(old_box, count)
+    pair_new = new_box[np.repeat(left, count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)]
+    code = np.unique(pair_old * len(new_lo) + pair_new)        # once each, sorted by old polygon
+    return code // len(new_lo), code % len(new_lo)
 
 
 def _merge_points(xy: np.ndarray, tol: float) -> np.ndarray:
@@ -209,23 +297,29 @@ def _vertex_kinds(vertices, domain_vertices, tol):
     return kind
 
 
-def _free_vertices(poly_vert, vert_index, vertices, domain_vertices) -> np.ndarray:
-    """Vertices on the boundary of the cells' union away from the walls: ends of polygon edges used
-    once whose midpoint is not on a domain edge."""
+def _wet_edges(poly_vert, vert_index, vertices, domain_vertices) -> tuple:
+    """The cells' edges on the boundary of their union away from the walls: (polygon, first vertex,
+    second vertex) of each polygon edge used once whose midpoint is not on a domain edge."""
     nxt = np.arange(1, len(vert_index) + 1)
     nxt[poly_vert[1:] - 1] = poly_vert[:-1]           # each polygon closes on its first vertex
     a, b = vert_index, vert_index[nxt]
     code = np.minimum(a, b) * len(vertices) + np.maximum(a, b)    # the undirected edge
     _, inverse, counts = np.unique(code, return_inverse=True, return_counts=True)
-    lone = counts[inverse] == 1
+    lone = np.nonzero(counts[inverse] == 1)[0]
+    if len(lone):
+        mid = 0.5 * (vertices[a[lone]] + vertices[b[lone]])
+        span = float(np.max(np.ptp(domain_vertices, axis=0)))
+        lone = lone[distance_to_edges(mid, domain_vertices) > 1e-9 * span]
+    polygon = np.repeat(np.arange(len(poly_vert) - 1), np.diff(poly_vert))
+    return polygon[lone], a[lone], b[lone]
+
+
+def _free_vertices(poly_vert, vert_index, vertices, domain_vertices) -> np.ndarray:
+    """Vertices on the wet edge: the ends of the cells' wet edges."""
+    _, a, b = _wet_edges(poly_vert, vert_index, vertices, domain_vertices)
     free = np.zeros(len(vertices), dtype=bool)
-    if not np.any(lone):
-        return free
-    mid = 0.5 * (vertices[a[lone]] + vertices[b[lone]])
-    span = float(np.max(np.ptp(domain_vertices, axis=0)))
-    on_wall = distance_to_edges(mid, domain_vertices) <= 1e-9 * span
-    free[a[lone][~on_wall]] = True
-    free[b[lone][~on_wall]] = True
+    free[a] = True
+    free[b] = True
     return free
 
 
@@ -333,7 +427,8 @@ def _self_intersecting(ids, vertices):
 # --------------------------------------------------------------------------- conservative remap
 @njit(cache=True)
 def _clip_convex(sx, sy, n, cx, cy, m, ox, oy, tx, ty):
-    """Sutherland–Hodgman: polygon s (any simple shape) inside convex CCW polygon c; returns its area.
+    """Sutherland–Hodgman: polygon s (any simple shape) inside convex CCW polygon c; returns its area and
+    first moments (the integrals of x and y over it).
 
     Clip edges of round-off length (the duplicate vertices a clipped Voronoi cell has at degenerate,
     cocircular vertices) are skipped: their direction is noise and would cut the subject anywhere.
@@ -374,17 +469,21 @@ def _clip_convex(sx, sy, n, cx, cy, m, ox, oy, tx, ty):
         for k in range(out):
             ox[k], oy[k] = tx[k], ty[k]
         cnt = out
-    area = 0.0
+    area = mx = my = 0.0
     for k in range(cnt):
         k1 = k + 1 if k + 1 < cnt else 0
-        area += ox[k] * oy[k1] - ox[k1] * oy[k]
-    return 0.5 * area
+        cross = ox[k] * oy[k1] - ox[k1] * oy[k]
+        area += cross
+        mx += (ox[k] + ox[k1]) * cross
+        my += (oy[k] + oy[k1]) * cross
+    return 0.5 * area, mx / 6.0, my / 6.0
 
 
 @njit(cache=True, parallel=True)
 def _overlaps(old_owner, old_vert, old_index, old_xy, cand_start, cand, new_poly_vert, new_x, new_y,
-              new_poly_owner, out_node, out_area):
-    """For each old polygon, its overlap area with each candidate new polygon (flat, cand order)."""
+              new_poly_owner, out_node, out_area, out_moment):
+    """For each old polygon, its overlap area and first moments with each candidate new polygon (flat,
+    cand order)."""
     n_old = old_owner.shape[0]
     for p in prange(n_old):
         s, e = old_vert[p], old_vert[p + 1]
@@ -402,44 +501,50 @@ def _overlaps(old_owner, old_vert, old_index, old_xy, cand_start, cand, new_poly
             newp = cand[q]
             cs, ce = new_poly_vert[newp], new_poly_vert[newp + 1]
             out_node[q] = new_poly_owner[newp]
-            out_area[q] = _clip_convex(sx, sy, n, new_x[cs:ce], new_y[cs:ce], ce - cs, ox, oy, tx, ty)
+            out_area[q], out_moment[q, 0], out_moment[q, 1] = _clip_convex(sx, sy, n, new_x[cs:ce], new_y[cs:ce],
+                                                                           ce - cs, ox, oy, tx, ty)
 
 
-def remap_volumes(mass: MassCells, volume: np.ndarray, cells: VoronoiCells, nbr_offsets, nbrs) -> np.ndarray:
-    """Hand each old mass cell's volume to the new Voronoi cells it overlaps, in proportion to the overlap.
+def remap_volumes(mass: MassCells, volume: np.ndarray, cells: VoronoiCells,
+                  gradient: np.ndarray | None = None) -> np.ndarray:
+    """Hand each old mass cell's volume to the new cells it overlaps, in proportion to the overlap.
 
-    Candidates are the new cells of the owner and of its neighbours two rings out;
-    the shares are normalised by the area actually found, so every old volume is
-    passed on whole and the total is conserved to round-off.
+    Candidates are the new cells whose bounding boxes share a bucket with the old cell's. With a depth
+    `gradient` (N, 2) the depth in an old polygon is its node's mean depth plus the gradient about the
+    polygon's centroid (second order; kept above a tenth of the mean, so that every overlap gets
+    water), else constant. The shares are
+    normalised by what was actually found, so every old volume is passed on whole and the total is
+    conserved to round-off.
     """
     n_nodes = len(volume)
-    old_area = np.bincount(mass.poly_owner, weights=np.maximum(mass.polygon_areas(), 0.0), minlength=n_nodes)
-    # candidate new polygons of each old polygon: the owner's two-ring neighbourhood
-    cand_start = [0]
-    cand = []
-    for owner in mass.poly_owner:
-        ring = set([int(owner)])
-        for a in list(ring):
-            ring.update(nbrs[nbr_offsets[a]:nbr_offsets[a + 1]].tolist())
-        for a in list(ring):
-            ring.update(nbrs[nbr_offsets[a]:nbr_offsets[a + 1]].tolist())
-        for node in ring:
-            cand.extend(range(cells.poly_start[node], cells.poly_start[node + 1]))
-        cand_start.append(len(cand))
-    cand_start = np.array(cand_start, dtype=np.int64)
-    cand = np.array(cand, dtype=np.int64)
+    poly_area = np.maximum(mass.polygon_areas(), 0.0)
+    old_area = np.bincount(mass.poly_owner, weights=poly_area, minlength=n_nodes)
+    old_lo, old_hi = _boxes(mass.poly_vert, mass.vertices[mass.vert_index])
+    new_lo, new_hi = _boxes(cells.poly_vert, np.column_stack([cells.x, cells.y]))
+    poly_of_entry, cand = _overlap_candidates(old_lo, old_hi, new_lo, new_hi)
+    cand_start = np.searchsorted(poly_of_entry, np.arange(len(mass.poly_owner) + 1))
     out_node = np.empty(len(cand), dtype=np.int64)
     out_area = np.empty(len(cand))
+    out_moment = np.empty((len(cand), 2))
     _overlaps(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, cand_start, cand,
-              cells.poly_vert, cells.x, cells.y, cells.poly_owner, out_node, out_area)
-    out_area = np.maximum(out_area, 0.0)
-    poly_of_entry = np.repeat(np.arange(len(mass.poly_owner)), np.diff(cand_start))
-    poly_total = np.bincount(poly_of_entry, weights=out_area, minlength=len(mass.poly_owner))
+              cells.poly_vert, cells.x, cells.y, cells.poly_owner, out_node, out_area, out_moment)
+    found = out_area > 0
+    weight = np.where(found, out_area, 0.0)
+    if gradient is not None:
+        owner = mass.poly_owner[poly_of_entry]
+        depth = volume / np.maximum(old_area, 1e-300)
+        whole = np.bincount(poly_of_entry, weights=weight, minlength=len(mass.poly_owner))
+        centroid = np.column_stack([np.bincount(poly_of_entry, weights=np.where(found, out_moment[:, k], 0.0),
+                                                minlength=len(mass.poly_owner)) for k in range(2)])
+        centroid /= np.maximum(whole, 1e-300)[:, None]        # of the part of each old polygon found
+        linear = depth[owner] * weight + np.sum(gradient[owner] * (np.where(found[:, None], out_moment, 0.0)
+                                                                   - centroid[poly_of_entry] * weight[:, None]), axis=1)
+        weight = np.maximum(linear, 0.1 * depth[owner] * weight)   # every overlap keeps some water
+    poly_total = np.bincount(poly_of_entry, weights=weight, minlength=len(mass.poly_owner))
     # the volume an old polygon carries: its share of the owner's volume, by area
-    poly_area = np.maximum(mass.polygon_areas(), 0.0)
     poly_volume = volume[mass.poly_owner] * poly_area / np.maximum(old_area[mass.poly_owner], 1e-300)
     given = poly_total > 0
-    share = out_area / np.maximum(poly_total[poly_of_entry], 1e-300)
+    share = weight / np.maximum(poly_total[poly_of_entry], 1e-300)
     new_volume = np.zeros(n_nodes)
     np.add.at(new_volume, out_node, poly_volume[poly_of_entry] * share)
     # whatever an owner could not hand on (collapsed polygons, no overlap found) stays with it

@@ -44,8 +44,10 @@ so the edge is driven outward by the water behind it and the front cells thin as
 stretch; depths stay V/A > 0 and no node has zero volume. The water's pressure on a vertex
 above its free surface is zero ((eta - z)^2 is taken for eta > z only). The Voronoi cells of
 nodes at the edge reach over dry land: they carry no water, and the viscous coupling through
-their edges is limited to 2 |x_I - x_J| of edge length. Remaps and adaptivity are off with a
-wet edge (a tangled mass cell stops the run).
+their edges is limited to 2 |x_I - x_J| of edge length. When a mass cell tangles, the cells are
+rebuilt as at t = 0 with dry nodes put back beyond the wet edge (mirrors of the edge cells' nodes
+across it) and the volumes are overlaid onto them, second order (`_remap_wet_edge`). Adaptivity
+is off with a wet edge.
 
 Open edges (issue 4): rows of buffer nodes carry the boundary state in and out (`openedges.py`);
 their cells end at free vertices as at a wet edge, and remaps and adaptivity are off.
@@ -256,19 +258,67 @@ class NVMSolver:
 
     def _remap(self, state) -> None:
         """Volumes onto the current Voronoi cells, conservatively; they become the new mass cells."""
-        state.volume[:] = remap_volumes(self.mass, state.volume, self.cells, self.tri.nbr_offsets, self.tri.nbrs)
+        state.volume[:] = remap_volumes(self.mass, state.volume, self.cells)
         self.mass = MassCells.from_voronoi(self.cells, self.domain.vertices, self.spacing)
+        self.counts["remaps"] += 1
+
+    def _remap_wet_edge(self, state, untangled: np.ndarray) -> None:
+        """With dry land: new mass cells built as at t = 0 and the volumes overlaid onto them.
+
+        The cells go back to `untangled`, the vertices before this move: their union is the wet area.
+        Dry nodes are put back beyond it: each wet-edge cell's node mirrored across the line of its wet
+        edge (so the new edge runs along the old one) and, for a node that has run out of its cell (at a
+        ragged front), nodes a spacing (or its nearest neighbour's distance) away ahead of and beside
+        it, its old cell grown to the convex hull of the cell and the node. Dry nodes in the water or
+        outside the domain are left out, and those closer together than a fifth of the spacing count
+        once. The Voronoi cells of wet and dry nodes together, dry ones dropped, are the new mass cells,
+        and each old (or grown) cell hands its volume to the new cells it overlaps.
+        """
+        old = self.mass
+        old.vertices[:] = untangled
+        ran_out = np.nonzero(old.owner_at(state.position) < 0)[0]
+        source = old.reaching(state.position, ran_out) if len(ran_out) else old
+        dry = old.wet_edge_mirrors(state.position, self.domain.vertices)
+        if len(ran_out):
+            node = state.position[ran_out]
+            gap = np.maximum(cKDTree(state.position).query(node, 2)[0][:, 1], self.spacing)
+            turn = np.exp(0.25j * np.pi * np.arange(8))
+            step = gap[:, None, None] * np.stack([turn.real, turn.imag], -1)
+            away = node - old.centroids(state.n)[ran_out]
+            along = np.einsum("kjd,kd->kj", step, away) / (gap * np.linalg.norm(away, axis=1))[:, None]
+            ahead = along >= -1e-9          # ahead and beside (the perpendicular pair), not behind
+            dry = np.concatenate([dry, (node[:, None] + step)[ahead]])
+        dry = dry[self.domain.contains(dry) & (self.domain.edge_distance(dry) > 0.01 * self.spacing)
+                  & (source.owner_at(dry) < 0)]
+        drop = np.zeros(len(dry), dtype=bool)
+        for i, j in cKDTree(dry).query_pairs(0.2 * self.spacing, output_type="ndarray"):
+            if not drop[i]:       # greedy: the first of a close pair stays
+                drop[j] = True
+        points = np.ascontiguousarray(np.concatenate([state.position, dry[~drop]]))
+        cells = geo.voronoi_cells(geo.triangulate(points, self.domain, self.convex), self.packed, self.spacing)
+        wet = np.arange(len(points)) < state.n
+        self.mass = MassCells.from_voronoi(cells, self.domain.vertices, self.spacing).restrict(wet,
+                                                                                              self.domain.vertices)
+        depth = np.ascontiguousarray((state.volume / source.node_areas(state.n))[:, None])
+        gradient = _limited_gradients(self.cells.poly_start, self.cells.poly_vert, self.cells.label, state.position,
+                                      depth)[:, 0]
+        state.volume[:] = remap_volumes(source, state.volume, self.mass.as_cells(state.n), gradient)
         self.counts["remaps"] += 1
 
     # ------------------------------------------------------------------ the method
     def accelerations(self, state, velocity=None) -> np.ndarray:
         velocity = np.ascontiguousarray(state.velocity if velocity is None else velocity)
         displacement = state.position - self._prev_position
+        remap = self.params.remap and self.buffers is None
+        untangled = self.mass.vertices.copy() if remap and self.wet_edge else None
         if np.any(displacement):   # with the weights of the configuration the nodes moved from
             self.mass.move(self.vertex_weights.apply(displacement), self.domain.vertices)
         self._geometry(state)
-        if self.params.remap and not self.fixed_cells and self.mass.distorted():
-            self._remap(state)
+        if remap and self.mass.distorted():
+            if self.wet_edge:
+                self._remap_wet_edge(state, untangled)
+            else:
+                self._remap(state)
         self._update_depth(state)
         eta = state.depth + state.bed
         cells = self.cells
@@ -356,11 +406,10 @@ class NVMSolver:
         return cfl * float(np.sqrt(np.min(self.cells.area))) / float(np.max(signal))
 
     def check(self, state) -> str | None:
-        if not self.params.remap or self.fixed_cells:
+        if not self.params.remap or self.buffers is not None:
             bad = self.mass.distorted()
             if bad:
-                why = ("dry areas: the wet edge is not remapped" if self.wet_edge else
-                       "open edges: the cells are not remapped" if self.buffers is not None else "nvm.remap is off")
+                why = "open edges: the cells are not remapped" if self.buffers is not None else "nvm.remap is off"
                 return f"{bad} mass cell(s) inverted or tangled ({why})"
         return None
 
@@ -471,7 +520,7 @@ class NVMSolver:
         self.tri = None
         self._geometry(state)
         # the old mass cells, now owned by the surviving nodes, hand their water to the new cells
-        state.volume = remap_volumes(old_mass, volume, self.cells, self.tri.nbr_offsets, self.tri.nbrs)
+        state.volume = remap_volumes(old_mass, volume, self.cells)
         self.mass = MassCells.from_voronoi(self.cells, self.domain.vertices, self.spacing)
         self._update_depth(state)
         self._prev_position = state.position.copy()
@@ -499,8 +548,19 @@ class NVMSolver:
         # beyond the nodes' triangulation (at the wet edge, or between an inflow edge and its buffer
         # row) the depth of the point's own cell, or of the nearest node
         beyond = ~np.isfinite(values)
-        fallback = owner if self.wet_edge else nearest
-        values[beyond] = state.depth[fallback[inside][beyond]]
+        fallback = (owner if self.wet_edge else nearest)[inside]
+        if self.wet_edge:
+            # near the nodes' hull (the front) the coordinates degenerate (the sample's Voronoi cell is
+            # unbounded); a convex combination stays within the range of the owner and its neighbours
+            offsets, nbrs = self.tri.nbr_offsets, self.tri.nbrs
+            has = np.diff(offsets) > 0
+            low, high = state.depth.copy(), state.depth.copy()
+            starts = offsets[:-1][has]
+            low[has] = np.minimum(low[has], np.minimum.reduceat(state.depth[nbrs], starts))
+            high[has] = np.maximum(high[has], np.maximum.reduceat(state.depth[nbrs], starts))
+            with np.errstate(invalid="ignore"):
+                beyond |= (values < low[fallback]) | (values > high[fallback])
+        values[beyond] = state.depth[fallback[beyond]]
         out[inside] = values
         return out
 
