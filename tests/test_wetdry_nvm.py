@@ -156,6 +156,7 @@ def test_wet_edge_remap_keeps_the_edge_and_the_water(ritter_channel):
     assert method.mass.owner_at(state.position[front][None])[0] == front
 
 
+@pytest.mark.slow   # 40-60 s; the 2D beach run-up below exercises the remap in the default suite
 def test_ritter_on_the_hex_lattice_remaps_its_wet_edge():
     """On the hex lattice the staggered front folds its cells (the first at t = 2.9 s, where the run used
     to stop); the mass cells are rebuilt at the wet edge each time and the run goes on. Measured at
