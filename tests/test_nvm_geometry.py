@@ -824,19 +824,25 @@ def test_remap_volumes(name):
     assert np.allclose(new, 1.5 * m.cells.area, rtol=1e-10, atol=0)
 
 
-@pytest.mark.parametrize("name", ["hex", "random", "contraction"])
-def test_remap_after_the_nodes_moved(name):
-    """As in the solver: the nodes move, the mass-cell vertices follow by interpolation, the volumes go
-    onto the new Voronoi cells."""
+def moved_mass_cells(name):
+    """As in the solver: the nodes move, the mass-cell vertices follow by interpolation. Returns the mesh,
+    the moved mass cells and the Voronoi cells of the moved nodes."""
     m = mesh(name)
-    n = m.tri.n
     mc = mass_cells(m)
     w = weights(m.tri, mc.vertices, np.ascontiguousarray(np.maximum(m.tri.node_tri[mc.hint_node], 0)), LAPLACE)
     pts = displaced(m, 0.2, 8)
     mc.move(w.apply(pts - m.points), m.domain.vertices)
-    assert abs(mc.polygon_areas().sum() - m.domain.area) <= 1e-12 * m.domain.area
     tri, _ = geo.update(m.tri, pts, m.domain, m.convex)
-    cells = geo.voronoi_cells(tri, m.packed, m.spacing)
+    return m, mc, geo.voronoi_cells(tri, m.packed, m.spacing)
+
+
+@pytest.mark.parametrize("name", ["hex", "random", "contraction"])
+def test_remap_after_the_nodes_moved(name):
+    """As in the solver: the nodes move, the mass-cell vertices follow by interpolation, the volumes go
+    onto the new Voronoi cells."""
+    m, mc, cells = moved_mass_cells(name)
+    n = m.tri.n
+    assert abs(mc.polygon_areas().sum() - m.domain.area) <= 1e-12 * m.domain.area
     volume = np.random.default_rng(2).uniform(1.0, 2.0, n) * mc.node_areas(n)
     new = remap_volumes(mc, volume, cells)
     assert abs(new.sum() - volume.sum()) <= 1e-12 * volume.sum()
@@ -860,14 +866,8 @@ def test_remap_with_a_gradient_is_exact_for_a_linear_depth(name):
     """With the depth gradient the overlay takes a linear depth in each old cell (about its centroid):
     a linear depth is handed on exactly; without it, only to first order. (Convex domains: where a
     moved cell pokes out of a non-convex domain, its whole volume goes to the part inside.)"""
-    m = mesh(name)
+    m, mc, cells = moved_mass_cells(name)
     n = m.tri.n
-    mc = mass_cells(m)
-    w = weights(m.tri, mc.vertices, np.ascontiguousarray(np.maximum(m.tri.node_tri[mc.hint_node], 0)), LAPLACE)
-    pts = displaced(m, 0.2, 8)
-    mc.move(w.apply(pts - m.points), m.domain.vertices)
-    tri, _ = geo.update(m.tri, pts, m.domain, m.convex)
-    cells = geo.voronoi_cells(tri, m.packed, m.spacing)
     slope = np.array([0.3, -0.2]) / m.domain.bounds[1].max()
 
     def integral(poly_vert, x, y):   # of the depth 2 + slope . x over each polygon: area h(centroid)

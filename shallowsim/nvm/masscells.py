@@ -190,7 +190,7 @@ class MassCells:
         order = np.argsort(self.poly_owner, kind="stable")
         sizes = np.diff(self.poly_vert)[order]
         starts = self.poly_vert[:-1][order]
-        flat = np.repeat(starts, sizes) + np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        flat = np.repeat(starts, sizes) + _rank_in_group(sizes)
         corners = self.vertices[self.vert_index[flat]]
         owner = self.poly_owner[order]
         return VoronoiCells(np.searchsorted(owner, np.arange(n_points + 1)), owner,
@@ -220,6 +220,11 @@ class MassCells:
         return int(_count_bad(self.poly_vert, self.vert_index, self.vertices, self.reference_area))
 
 
+def _rank_in_group(count: np.ndarray) -> np.ndarray:
+    """0, 1, ..., count[k] - 1 for each group k in turn (the expansion of ranges without a loop)."""
+    return np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+
+
 def _boxes(poly_vert: np.ndarray, corners: np.ndarray) -> tuple:
     """Bounding boxes (lo, hi) of flat polygons whose corners are listed polygon after polygon."""
     starts = poly_vert[:-1]
@@ -241,7 +246,7 @@ class _BucketGrid:
         span = i1 - i0 + 1
         count = span[:, 0] * span[:, 1]
         box = np.repeat(np.arange(len(lo)), count)
-        local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+        local = _rank_in_group(count)
         bx = i0[box, 0] + local % span[box, 0]
         by = i0[box, 1] + local // span[box, 0]
         return box, bx * self.n_bucket[1] + by
@@ -257,7 +262,7 @@ def _overlap_candidates(old_lo, old_hi, new_lo, new_hi) -> tuple:
     left = np.searchsorted(new_bucket, old_bucket, side="left")
     count = np.searchsorted(new_bucket, old_bucket, side="right") - left
     pair_old = np.repeat(old_box, count)
-    pair_new = new_box[np.repeat(left, count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)]
+    pair_new = new_box[np.repeat(left, count) + _rank_in_group(count)]
     code = np.unique(pair_old * len(new_lo) + pair_new)        # once each, sorted by old polygon
     return code // len(new_lo), code % len(new_lo)
 
@@ -512,9 +517,8 @@ def remap_volumes(mass: MassCells, volume: np.ndarray, cells: VoronoiCells,
     Candidates are the new cells whose bounding boxes share a bucket with the old cell's. With a depth
     `gradient` (N, 2) the depth in an old polygon is its node's mean depth plus the gradient about the
     polygon's centroid (second order; kept above a tenth of the mean, so that every overlap gets
-    water), else constant. The shares are
-    normalised by what was actually found, so every old volume is passed on whole and the total is
-    conserved to round-off.
+    water), else constant. The shares are normalised by what was actually found, so every old volume
+    is passed on whole and the total is conserved to round-off.
     """
     n_nodes = len(volume)
     poly_area = np.maximum(mass.polygon_areas(), 0.0)
