@@ -24,7 +24,7 @@ def main() -> None:
     ap.add_argument("cases", nargs="*", default=DEFAULT)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--set", dest="overrides", action="append", default=[])
-    ap.add_argument("--method", choices=("sph", "nvm"), default=None, help="override each case's method")
+    ap.add_argument("--method", default=None, help="override each case's method (any registered method)")
     args = ap.parse_args()
     exe = Path(sys.executable).with_name("shallowsim")
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "

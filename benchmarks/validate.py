@@ -27,9 +27,12 @@ sys.path.insert(0, str(ROOT))
 
 from shallowsim import __version__  # noqa: E402
 from shallowsim.case import CaseError, load_case  # noqa: E402
-from shallowsim.sweep import _completed_summary, _row, execute  # noqa: E402
+from shallowsim.catalog import cases_dir  # noqa: E402
+from shallowsim.method import method_names  # noqa: E402
+from shallowsim.results import ResultsError, interpolator, read_snapshot  # noqa: E402
+from shallowsim.sweep import completed_summary, execute, row_of  # noqa: E402
 
-METHODS = ("sph", "nvm")
+METHODS = method_names()   # one column group each in the report
 
 # Resolution and extra settings per case: small enough for the whole suite to take a few minutes
 # on 2 cores, and fewer outputs (the profiles show four times).
@@ -63,7 +66,6 @@ def _fmt(value, spec: str = ".3g") -> str:
 def _mirror_asymmetry(folder: Path) -> float | None:
     """Mean |h(x, y) - h(x, y_m - (y - y_m))| over the particles (m): zero for a flow symmetric about
     the domain's mid-line y_m, which every bundled 2D case should be."""
-    from shallowsim.results import ResultsError, interpolator, read_snapshot
     try:
         snap = read_snapshot(folder)
     except ResultsError:
@@ -87,7 +89,7 @@ def main() -> int:
     args = ap.parse_args()
     out = Path(args.out)
     work, figures = out / "work", out / "figures"
-    cases = sorted(p for p in (ROOT / "cases").glob("*.yaml") if args.only is None or p.stem in args.only)
+    cases = sorted(p for p in cases_dir().glob("*.yaml") if args.only is None or p.stem in args.only)
     started = time.perf_counter()
 
     entries, tasks = [], []
@@ -117,9 +119,9 @@ def main() -> int:
     plain = [{k: v for k, v in t.items() if k != "_entry"} for t in tasks]
     todo = []
     for task, p in zip(tasks, plain):
-        summary = _completed_summary(p) if args.resume else None
+        summary = completed_summary(p) if args.resume else None
         if summary is not None:
-            entries[task["_entry"]]["row"] = _row(p, summary, "completed", skipped=True)
+            entries[task["_entry"]]["row"] = row_of(p, summary, "completed", skipped=True)
         else:
             todo.append((task, p))
     rows = execute([p for _, p in todo], args.workers, on_row=on_row)
@@ -127,7 +129,7 @@ def main() -> int:
         entries[task["_entry"]]["row"] = row
 
     if not args.no_plots:
-        from shallowsim.plot import plot_run
+        from shallowsim.plot import plot_run   # VTK loads only when pictures are asked for
         for e in entries:
             row = e["row"]
             if row is None or not (e["folder"] / "summary.json").exists():
@@ -194,16 +196,16 @@ def _summary_cells(e) -> list[str]:
 
 
 def summary_table(entries) -> list[str]:
-    """SPH and NVM side by side, one line per case (the README's Validation table)."""
-    lines = ["| case | reference | particles | SPH: E1 | L1 (m) | wall s | NVM: E1 | L1 (m) | wall s |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    """The methods side by side, one line per case (the README's Validation table)."""
+    heads = " | ".join(f"{m.upper()}: E1 | L1 (m) | wall s" for m in METHODS)
+    lines = [f"| case | reference | particles | {heads} |", "|---" * (3 + 3 * len(METHODS)) + "|"]
     for name in dict.fromkeys(e["case"] for e in entries):
         pair = {e["method"]: e for e in entries if e["case"] == name}
         ref = next((e.get("reference") for e in pair.values() if e.get("reference")), None) or "–"
         counts = sorted({e["row"]["particles"] for e in pair.values()
                          if e["row"] is not None and e["row"].get("particles")})
         lines.append(f"| `{name}` | {ref} | {' / '.join(f'{c:,}'.replace(',', ' ') for c in counts) or '–'} | "
-                     + " | ".join(_summary_cells(pair["sph"]) + _summary_cells(pair["nvm"])) + " |")
+                     + " | ".join(cell for m in METHODS for cell in _summary_cells(pair[m])) + " |")
     return lines
 
 
@@ -228,7 +230,7 @@ def render(entries, total_seconds: float, workers: int) -> str:
            "at shocks and where the lattice is not itself symmetric. "
            "Cases without an analytic reference (the channels with contractions and width changes) have only "
            "that and the volume check (with open edges: the balance V_end - V_start - V_in + V_out, relative). Wall time is the time loop with its outputs (one thread).", ""]
-    out += ["## SPH and NVM side by side", "",
+    out += [f"## {' and '.join(m.upper() for m in METHODS)} side by side", "",
             "E1 where the case has a reference (the lake at rest: the largest speed left), else the mirror "
             "measure; L1 of the depth error; wall time of the time loop (one thread).", ""]
     out += summary_table(entries)

@@ -1,3 +1,17 @@
-"""shallowsim: a Lagrangian shallow-water simulator (SPH and the Natural Volume Method)."""
+"""shallowsim: a Lagrangian shallow-water simulator (SPH and the Natural Volume Method).
+
+The Python API (api.py): `load_case`, `run`, `RunResult`, `RunSummary`, `CaseError`; loaded on
+first use, so that importing a submodule stays cheap.
+"""
 
 __version__ = "0.1.0"
+
+_API = {"load_case": "api", "run": "api", "RunResult": "api", "RunSummary": "summary", "CaseError": "errors"}
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name):
+    if name in _API:
+        import importlib   # the API loads on first use: `import shallowsim.errors` stays cheap
+        return getattr(importlib.import_module(f"{__name__}.{_API[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

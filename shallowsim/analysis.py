@@ -27,6 +27,7 @@ from typing import Callable
 import numpy as np
 
 from . import reference
+from .fields import Bump
 
 Sampler = Callable[[np.ndarray], np.ndarray]   # (M, 2) points -> (M,) depth
 
@@ -193,7 +194,6 @@ def radial_errors(sample: Sampler, case, t: float, rays: int = 8, n: int = 801) 
 
 def bump_params(case) -> dict:
     """The bump reference's parameters with the case's bed (a `bump` bed) and outflow position."""
-    from .fields import Bump
     p = dict(case.reference.params)
     bed = case.bed
     if isinstance(bed, Bump) and np.atleast_1d(bed.center).size == 1:

@@ -12,7 +12,9 @@ u_n - c < 0 leaves, so J- = u_n - 2c is always the interior's:
 - outflow, subcritical (-c < u_n < 0): the depth is imposed, u_n = J- + 2 sqrt(g h).
 - outflow, supercritical (u_n < -c) or `free`: everything leaves; the interior state is copied.
 
-The functions here are pure; the methods call them with their interior averages.
+`inflow_state` and `outflow_state` are pure; `OpenEdges` holds, for each open edge, its frame
+and the boundary state the methods' buffers carry (sph/buffers.py, nvm/buffers.py), updated
+from the interior next to the edge, and the volumes that went in and out.
 """
 from __future__ import annotations
 
@@ -96,8 +98,8 @@ def outflow_state(interior_depth: float, interior_normal_velocity: float, g: flo
     return imposed_depth, outgoing + 2.0 * math.sqrt(g * imposed_depth)
 
 
-# --------------------------------------------------------------------------- particle buffers
-class _EdgeFrame:
+# --------------------------------------------------------------------------- edges as the methods see them
+class EdgeFrame:
     """An open edge as the particles see it: origin, unit tangent, inward unit normal, length."""
 
     def __init__(self, spec: OpenEdge, origin, tangent, normal, length: float, spacing: float):
@@ -130,18 +132,18 @@ class OpenEdges:
     def __init__(self, domain, spacing: float, g: float):
         self.spacing = float(spacing)
         self.g = float(g)
-        self.frames: list[_EdgeFrame] = []
+        self.frames: list[EdgeFrame] = []
         for spec in domain.open_edges:
             if domain.dim == 1:
                 x = domain.vertices[spec.index, 0]
                 normal = np.array([1.0, 0.0]) if spec.index == 0 else np.array([-1.0, 0.0])
-                frame = _EdgeFrame(spec, [x, 0.0], [0.0, 1.0], normal, 1.0, spacing)
+                frame = EdgeFrame(spec, [x, 0.0], [0.0, 1.0], normal, 1.0, spacing)
                 frame.lanes = np.zeros(1)
                 frame.lane_width = 1.0   # per unit width in 1D
             else:
                 p0, p1, normal = domain.edges()[spec.index]
                 length = float(np.linalg.norm(p1 - p0))
-                frame = _EdgeFrame(spec, p0, (p1 - p0) / length, normal, length, spacing)
+                frame = EdgeFrame(spec, p0, (p1 - p0) / length, normal, length, spacing)
             self.frames.append(frame)
         self.dim = domain.dim
         # the method's depth of a uniform particle lattice over its nominal depth (SPH sums a lattice
@@ -175,123 +177,3 @@ class OpenEdges:
     def report(self) -> dict:
         return {"volume_in": self.volume_in, "volume_out": self.volume_out,
                 "particles_in": self.particles_in, "particles_out": self.particles_out}
-
-
-class ParticleBuffers(OpenEdges):
-    """Layers of particles beyond each open edge: the inflow and outflow of a particle method.
-
-    Buffer particles lie outside the domain, carry the edge's boundary state (depth and normal
-    velocity from `inflow_state` / `outflow_state` with the interior next to the edge) and
-    move with it; they give the particles inside a full kernel support. An inflow buffer
-    particle that crosses its edge joins the flow and a new one is made at the back of its
-    lane, carrying depth x spacing x lane width of water, so the imposed discharge enters; a
-    particle that leaves through an outflow edge joins that buffer and is dropped once past
-    it. The volumes that entered and left are summed exactly as they cross.
-    """
-
-    def __init__(self, domain, spacing: float, layers: int, g: float):
-        super().__init__(domain, spacing, g)
-        self.layers = int(layers)
-        self.next_id = 0
-
-    # ------------------------------------------------------------------ set-up
-    def seed(self, state, bed, time: float = 0.0) -> None:
-        """Fill every buffer with `layers` rows of particles in the boundary state at t = 0."""
-        from .state import BUFFER_IN, BUFFER_OUT
-        self.next_id = int(state.particle_id.max()) + 1 if state.n else 0
-        if state.boundary is None:
-            state.boundary = np.zeros(state.n, dtype=np.int8)
-        self.update_states(state, time)
-        for frame in self.frames:
-            rows = (np.arange(self.layers) + 0.5) * self.spacing
-            s, d = np.meshgrid(frame.lanes, -rows)
-            pos = frame.origin + s.reshape(-1, 1) * frame.tangent + d.reshape(-1, 1) * frame.normal
-            code = BUFFER_IN if frame.spec.kind == "inflow" else BUFFER_OUT
-            self._add(state, frame, pos, bed, code)
-
-    def _add(self, state, frame: _EdgeFrame, pos, bed, code) -> None:
-        n = len(pos)
-        depth = np.full(n, frame.depth)
-        velocity = np.tile(frame.normal_velocity * frame.normal, (n, 1))
-        volume = depth * self.spacing * frame.lane_width
-        ids = self.next_id + np.arange(n)
-        self.next_id += n
-        state.append(pos, velocity, volume, depth, bed(pos), ids, np.full(n, code))
-
-    def members(self, state):
-        """For each frame, the indices of its buffer particles."""
-        from .state import BUFFER_IN
-        buffered = np.nonzero(state.boundary >= BUFFER_IN)[0]
-        if len(self.frames) == 1:
-            return [buffered]
-        gaps = np.array([_outside_distance(frame, state.position[buffered]) for frame in self.frames])
-        owner = np.argmin(gaps, axis=0)
-        return [buffered[owner == k] for k in range(len(self.frames))]
-
-    def impose_velocity(self, state, velocity) -> None:
-        for frame, idx in zip(self.frames, self.members(state)):
-            velocity[idx] = frame.normal_velocity * frame.normal
-
-    def prescribed_depth(self, state):
-        """(indices, depths) of the buffer particles."""
-        parts = [(idx, np.full(len(idx), frame.depth * self.depth_scale))
-                 for frame, idx in zip(self.frames, self.members(state))]
-        if not parts:
-            return np.empty(0, dtype=np.int64), np.empty(0)
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-
-    # ------------------------------------------------------------------ particles in and out
-    def exchange(self, state, bed, time: float):
-        """Move particles between the domain and the buffers after a step.
-
-        Returns (keep, n_added): the mask of old particles kept (in order) and how many were
-        appended after them, for the method to resize its own per-particle arrays; None when
-        nothing changed.
-        """
-        from .state import BUFFER_IN, BUFFER_OUT
-        keep = np.ones(state.n, dtype=bool)
-        boundary = state.boundary.copy()
-        members = self.members(state)
-        new_rows = []
-        for frame, idx in zip(self.frames, members):
-            inside, _ = frame.coordinates(state.position[idx])
-            if frame.spec.kind == "inflow":
-                crossed = idx[inside >= 0]
-                boundary[crossed] = 0
-                self.volume_in += float(np.sum(state.volume[crossed]))
-                self.particles_in += len(crossed)
-                if len(crossed):   # the lane's next particle, one buffer length behind
-                    new_rows.append((frame, state.position[crossed] - self.layers * self.spacing * frame.normal))
-            else:
-                back = idx[inside >= 0]                         # flow reversed into the domain
-                boundary[back] = 0
-                self.volume_in += float(np.sum(state.volume[back]))
-                keep[idx[inside < -self.layers * self.spacing]] = False   # past the buffer: gone
-        fluid = np.nonzero(state.boundary < BUFFER_IN)[0]
-        for frame in self.frames:
-            inside, _ = frame.coordinates(state.position[fluid])
-            left = fluid[(inside < 0) & frame.facing(state.position[fluid])]
-            left = left[boundary[left] < BUFFER_IN]
-            if len(left) == 0:
-                continue
-            self.volume_out += float(np.sum(state.volume[left]))
-            self.particles_out += len(left)
-            if frame.spec.kind == "outflow":
-                boundary[left] = BUFFER_OUT
-            else:
-                keep[left] = False                              # backwards through an inflow edge
-        changed = np.any(boundary != state.boundary) or not np.all(keep) or new_rows
-        if not changed:
-            return None
-        state.boundary = boundary
-        n_before = int(keep.sum())
-        state.take(keep)
-        for frame, pos in new_rows:
-            self._add(state, frame, pos, bed, BUFFER_IN)
-        return keep, state.n - n_before
-
-def _outside_distance(frame: _EdgeFrame, position) -> np.ndarray:
-    """Distance from each point to the edge segment (for assigning buffer particles to edges)."""
-    inside, s = frame.coordinates(position)
-    along = np.clip(s, 0.0, frame.length) - s
-    return np.hypot(inside, along)

@@ -8,26 +8,10 @@ from pathlib import Path
 
 import click
 
-from .case import CaseError
+from . import catalog
+from .errors import CaseError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
-
-
-def cases_dir() -> Path:
-    """Bundled cases: $SHALLOWSIM_CASES, else the repository's cases/ folder."""
-    env = os.environ.get("SHALLOWSIM_CASES")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "cases"
-
-
-def resolve_case(name: str) -> Path:
-    """A path to a case file, or the name of a bundled case (with or without .yaml)."""
-    path = Path(name)
-    if path.exists():
-        return path
-    for candidate in (cases_dir() / name, cases_dir() / f"{name}.yaml"):
-        if candidate.exists():
-            return candidate
-    raise CaseError(f"{name}: no such case file or bundled case (see `shallowsim cases`)")
 
 
 def _bad_input(err: Exception | str):
@@ -41,8 +25,8 @@ def _interrupted(where: str):
 
 
 def _load(case_arg: str, overrides, method):
-    from .case import load_case
-    case = load_case(resolve_case(case_arg), list(overrides), method)
+    from .api import load_case   # the solver stack (numba, scipy) loads here, not for --help or `cases`
+    case = load_case(case_arg, list(overrides), method)
     for warning in case.warnings:
         click.echo(f"warning: {warning}", err=True)
     return case
@@ -96,14 +80,14 @@ def _hms(seconds: float) -> str:
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="shallowsim")
 def main():
-    """shallowsim: Lagrangian shallow-water simulations (SPH; NVM planned) from YAML case files."""
+    """shallowsim: Lagrangian shallow-water simulations (SPH and NVM) from YAML case files."""
 
 
 _set_option = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                            help="Override a case key by dotted path, value parsed as YAML "
                                 "(e.g. --set particles.spacing=0.5). Repeatable.")
-_method_option = click.option("--method", type=click.Choice(["sph", "nvm"]), default=None,
-                              help="Override the case's method.")
+_method_option = click.option("--method", default=None, metavar="NAME",
+                              help="Override the case's method (sph, nvm or any registered method).")
 
 
 @main.command()
@@ -116,13 +100,12 @@ _method_option = click.option("--method", type=click.Choice(["sph", "nvm"]), def
 @click.option("--quiet", is_flag=True, help="No progress bar or summary.")
 def run(case, out_dir, method, overrides, threads, quiet):
     """Run CASE (a YAML file or a bundled case name) and write VTU/PVD, XDMF and summary.json."""
+    from . import api   # after click has parsed the command line: --help stays fast
+    if threads:
+        numba_threads(threads)
     try:
         case_obj = _load(case, overrides, method)
-        from . import simulation
-        if threads:
-            import numba
-            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-        prepared = simulation.prepare(case_obj)
+        prepared = api.prepare(case_obj)
     except CaseError as err:
         _bad_input(err)
     except KeyboardInterrupt:
@@ -137,7 +120,7 @@ def run(case, out_dir, method, overrides, threads, quiet):
                    f"t_end = {case_obj.time.end:g} s -> {out}/", err=True)
     progress = Progress(case_obj.time.end, not quiet)
     try:
-        summary = simulation.run(prepared, out, on_progress=progress)
+        summary = api.run(prepared, out, on_progress=progress).summary
     except OSError as err:
         progress.close()
         click.echo(f"error: writing outputs in {out}/ failed: {err.strerror or err}"
@@ -147,25 +130,30 @@ def run(case, out_dir, method, overrides, threads, quiet):
         progress.close()
         _interrupted("while writing outputs")
     progress.close()
-    status = summary["status"]
     if not quiet:
         _print_summary(summary, out)
-    if status == "completed":
+    if summary.completed:
         sys.exit(EXIT_OK)
-    click.echo(f"error: {status}", err=True)
-    sys.exit(EXIT_INTERRUPTED if status.startswith("interrupted") else EXIT_FAILED)
+    click.echo(f"error: {summary.status_line}", err=True)
+    sys.exit(EXIT_INTERRUPTED if summary.status == "interrupted" else EXIT_FAILED)
 
 
-def _print_summary(s: dict, out: Path) -> None:
-    rate = s.get("particle_steps_per_second")
-    lines = [f"status: {s['status']}",
-             f"steps: {s['steps']}, simulated {s['end_time']:g} s in {s['wall_seconds']:.2f} s wall"
+def numba_threads(threads: int) -> None:
+    """Use `threads` numba threads for the rest of the process (capped at what numba started with)."""
+    import numba   # with the solver stack, after argument parsing
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+
+
+def _print_summary(s, out: Path) -> None:
+    rate = s.particle_steps_per_second
+    lines = [f"status: {s.status_line}",
+             f"steps: {s.steps}, simulated {s.end_time:g} s in {s.wall_seconds:.2f} s wall"
              + (f" ({rate:.3g} particle-steps/s)" if rate else ""),
-             f"water volume: {s['initial_volume']:.10g} -> {s['final_volume']:.10g} "
-             f"(relative change {s['volume_relative_change']:.2e})"]
-    for key, val in (s.get("errors") or {}).items():
+             f"water volume: {s.initial_volume:.10g} -> {s.final_volume:.10g} "
+             f"(relative change {s.volume_relative_change:.2e})"]
+    for key, val in s.errors.items():
         lines.append(f"{key}: {val:.5g}" if isinstance(val, float) else f"{key}: {val}")
-    lines.append(f"outputs: {out / (s['case'] + '.pvd')}, {out / (s['case'] + '.xdmf')}, {out / 'summary.json'}")
+    lines.append(f"outputs: {out / (s.case + '.pvd')}, {out / (s.case + '.xdmf')}, {out / 'summary.json'}")
     click.echo("\n".join(lines), err=True)
 
 
@@ -175,10 +163,10 @@ def _print_summary(s: dict, out: Path) -> None:
 @_set_option
 def check(case, method, overrides):
     """Validate CASE and print what would run, without running it."""
+    from . import api   # after click has parsed the command line: --help stays fast
     try:
         case_obj = _load(case, overrides, method)
-        from . import simulation
-        prepared = simulation.prepare(case_obj)
+        prepared = api.prepare(case_obj)
     except CaseError as err:
         _bad_input(err)
     except KeyboardInterrupt:
@@ -186,7 +174,7 @@ def check(case, method, overrides):
     c, st = case_obj, prepared.state
     lo, hi = c.domain.bounds
     times = c.time.output_times()
-    dt = simulation.first_dt(prepared)
+    dt = api.first_dt(prepared)
     extent = f"[{lo[0]:g}, {hi[0]:g}]" if c.dim == 1 else f"[{lo[0]:g}, {hi[0]:g}] x [{lo[1]:g}, {hi[1]:g}]"
     rows = [("case", c.name), ("description", c.description or "-"), ("method", c.method),
             ("dimension", f"{c.dim}D, domain {extent}, {'length' if c.dim == 1 else 'area'} {c.domain.area:g}"),
@@ -198,16 +186,7 @@ def check(case, method, overrides):
             ("outputs", f"{len(times)} " + (f"(every {c.time.output_interval:g} s to {c.time.end:g} s)"
                                             if c.time.output_interval is not None else
                                             f"(at t = {_list_times(times)} s)"))]
-    if c.method == "sph":
-        s = c.sph
-        rows.append(("sph", f"{s.kernel}, l = {s.smoothing:g} x spacing ({s.smoothing_length}), "
-                            f"{s.viscosity} viscosity (alpha {s.alpha:g}), correction {s.correction}, "
-                            f"momentum {prepared.method.momentum}"))
-    else:
-        v = c.nvm
-        rows.append(("nvm", f"{v.momentum} momentum, {v.interpolation} interpolation, viscosity alpha {v.alpha:g} "
-                            f"(receding {v.alpha_expansion:g}), remap {'on' if v.remap else 'off'}, "
-                            f"adapt {'on' if v.adapt else 'off'}"))
+    rows.append((c.method, prepared.method.describe()))
     if c.reference is not None:
         rows.append(("reference", c.reference.kind))
     width = max(len(k) for k, _ in rows)
@@ -245,7 +224,7 @@ def _list_times(times) -> str:
 def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, threads, scheduler, dask_cluster,
           resume, quiet):
     """Run a convergence sweep: SWEEP is a sweep file, or a case with --vary; writes sweep.csv / sweep.json."""
-    from . import sweep as sweeps
+    from . import sweep as sweeps   # the solver stack loads after argument parsing
     try:
         spec = sweeps.load_sweep(sweep_file, vary, overrides, method, reference, out_dir, workers)
         points = sweeps.expand(spec)
@@ -298,11 +277,11 @@ def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, thre
 @click.option("--size", default="1200x700", metavar="WxH", help="Image size in pixels.")
 def plot(run_dir, out_dir, times, case_arg, size):
     """Write PNGs of a run (depth profiles against the reference, plan view) or a sweep (convergence)."""
-    from . import plot as plots
+    from . import plot as plots   # VTK loads only for pictures
     try:
         width, height = plots.parse_size(size)
         wanted = plots.parse_times(times) if times else None
-        case_path = resolve_case(case_arg) if case_arg else None
+        case_path = catalog.resolve(case_arg) if case_arg else None
         written = plots.plot(Path(run_dir), Path(out_dir) if out_dir else None, wanted, case_path,
                              (width, height))
     except CaseError as err:
@@ -316,20 +295,13 @@ def plot(run_dir, out_dir, times, case_arg, size):
 @main.command(name="cases")
 def list_cases():
     """List the bundled cases with a one-line description each."""
-    import yaml
-    folder = cases_dir()
-    files = sorted(folder.glob("*.yaml")) if folder.exists() else []
-    if not files:
-        click.echo(f"no bundled cases found in {folder}", err=True)
+    cases = catalog.bundled()
+    if not cases:
+        click.echo(f"no bundled cases found in {catalog.cases_dir()}", err=True)
         sys.exit(EXIT_FAILED)
-    width = max(len(f.stem) for f in files)
-    for f in files:
-        try:
-            data = yaml.safe_load(f.read_text()) or {}
-        except yaml.YAMLError:
-            data = {}
-        desc = str(data.get("description", "")).strip().splitlines()
-        click.echo(f"{f.stem:<{width}}  {desc[0] if desc else ''}")
+    width = max(len(name) for name, _ in cases)
+    for name, description in cases:
+        click.echo(f"{name:<{width}}  {description}")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,8 +1,8 @@
 """The time loop: integrators (Newmark predictor–corrector, forward Euler), CFL, output schedule.
 
-The loop knows a method only through four calls: `accelerations(state, velocity)`,
-`stable_dt(state, cfl)`, `constrain(state, velocity)` (keep particles inside after a
-position update) and, optionally, `check(state)`.
+The loop knows a method only through the `method.Method` interface: `accelerations(state,
+velocity)`, `stable_dt(state, cfl)`, `constrain(state, velocity)` (keep particles inside after
+a position update), `adapt(state)` (particles in, out, merged) and `check(state)`.
 """
 from __future__ import annotations
 
@@ -11,10 +11,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-
-
-class SimulationFailure(RuntimeError):
-    """The run went numerically wrong; the message says where and when."""
 
 
 @dataclass
@@ -106,11 +102,9 @@ def check_state(state, method) -> str | None:
         detail = f" (depth {value:.6g} m)" if value is not None else ""
         return (f"step {state.step}, t = {state.time:.6g} s: particle {int(state.particle_id[i])} "
                 f"at ({x:.6g}, {y:.6g}): {what}{detail}")
-    check = getattr(method, "check", None)
-    if check is not None:
-        problem = check(state)
-        if problem:
-            return f"step {state.step}, t = {state.time:.6g} s: {problem}"
+    problem = method.check(state)
+    if problem:
+        return f"step {state.step}, t = {state.time:.6g} s: {problem}"
     return None
 
 
@@ -119,7 +113,6 @@ def run_loop(state, method, time_spec, *, g: float, manning: float,
              on_progress: Callable[[float, float, int, float], None] | None = None) -> LoopResult:
     """Advance `state` to time_spec.end, calling `on_output(state)` at every output time."""
     integrator = make_integrator(time_spec)
-    adapt = getattr(method, "adapt", None)   # a method may change its particles between steps
     times = time_spec.output_times()
     written = []
     start = _time.perf_counter()
@@ -158,7 +151,7 @@ def run_loop(state, method, time_spec, *, g: float, manning: float,
             state.step += 1
             state.time = float(target) if hit else state.time + dt
             particle_steps += state.n
-            if adapt is not None and adapt(state):
+            if method.adapt(state):   # particles in, out, merged or split: the accelerations anew
                 acc = method.accelerations(state, state.velocity)
             problem = check_state(state, method)
             if problem:

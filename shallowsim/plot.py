@@ -17,9 +17,16 @@ import json
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from .case import CaseError, load_yaml, parse_case
-from .results import ResultsError, find_series, interpolator, read_snapshot, read_summary, series_times
+from .analysis import axis_line, reference_depth
+from .catalog import cases_dir
+from .case import parse_case
+from .errors import CaseError, ResultsError
+from .results import find_series, interpolator, read_snapshot, series_times
+from .summary import RunSummary, read_summary
+from .sweep import NORMS, RESOLUTION_KEYS, format_value
+from .validation import load_yaml
 
 COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf",
           "#7f7f7f", "#bcbd22"]
@@ -51,10 +58,10 @@ def parse_times(text: str) -> list[float]:
 
 
 def _pyvista():
-    import pyvista as pv
+    import pyvista as pv   # loads VTK (a second or more): only when a picture is drawn
     pv.OFF_SCREEN = True
     try:   # VTK warns on stderr when there is no X display before it falls back to off-screen rendering
-        from vtkmodules.vtkCommonCore import vtkLogger
+        from vtkmodules.vtkCommonCore import vtkLogger   # with pyvista, as above
         vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
     except ImportError:  # pragma: no cover
         pass
@@ -83,7 +90,7 @@ def plot(path: Path, out_dir: Path | None = None, times=None, case_path: Path | 
 
 
 # --------------------------------------------------------------------------- a run
-def load_run_case(run_dir: Path, summary: dict | None = None, case_path: Path | None = None):
+def load_run_case(run_dir: Path, summary: RunSummary | None = None, case_path: Path | None = None):
     """The run's case for its reference: case.yaml in the folder, else `case_path`, else the bundled case."""
     run_dir = Path(run_dir)
     try:
@@ -96,9 +103,8 @@ def load_run_case(run_dir: Path, summary: dict | None = None, case_path: Path | 
                 if line.startswith("# source:"):
                     source = Path(line.split(":", 1)[1].strip())
             return parse_case(load_yaml(local), source or local)
-        name = (summary or {}).get("case")
+        name = summary.case if summary is not None else None
         if name:
-            from .cli import cases_dir
             bundled = cases_dir() / f"{name}.yaml"
             if bundled.exists():
                 return parse_case(load_yaml(bundled), bundled)
@@ -119,7 +125,6 @@ def _pick_times(available: list[float], wanted) -> list[float]:
 
 def _axis(case, snapshot, n: int = 1500):
     if case is not None:
-        from .analysis import axis_line
         return axis_line(case, n)
     lo, hi = snapshot.position.min(axis=0), snapshot.position.max(axis=0)
     x = np.linspace(lo[0], hi[0], n)
@@ -140,7 +145,7 @@ def plot_run(run_dir: Path, out_dir: Path | None = None, times=None, case_path: 
     out_dir = Path(out_dir) if out_dir else run_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = read_summary(run_dir)
-    pvd = find_series(run_dir, summary.get("case"))
+    pvd = find_series(run_dir, summary.case)
     available = [t for t, _ in series_times(pvd)]
     chosen = _pick_times(available, times)
     case = load_run_case(run_dir, summary, case_path)
@@ -153,18 +158,17 @@ def plot_run(run_dir: Path, out_dir: Path | None = None, times=None, case_path: 
 
 def profile_chart(run_dir, case, summary, times, path: Path, size) -> Path:
     pv = _pyvista()
-    from .analysis import reference_depth
     lake = case is not None and case.reference is not None and case.reference.kind == "lake_at_rest"
     field = "free_surface" if lake else "depth"
     label = "free surface (m)" if lake else "depth (m)"
     chart = pv.Chart2D(x_label="x (m)", y_label=label)
-    pvd = find_series(run_dir, summary.get("case"))
+    pvd = find_series(run_dir, summary.case)
     for k, t in enumerate(times):
         snap = read_snapshot(pvd, t)
         x_axis, points = _axis(case, snap)
         x, h = _profile(snap, points, field)
         color = COLORS[k % len(COLORS)]
-        chart.line(x, h, color=color, width=2.5, label=f"{summary.get('method', '').upper()} t = {snap.time:g} s")
+        chart.line(x, h, color=color, width=2.5, label=f"{summary.method.upper()} t = {snap.time:g} s")
         ref = reference_depth(case, snap.time, points) if case is not None else None
         steady = case is not None and case.reference is not None and case.reference.kind in ("lake_at_rest", "bump")
         if steady and k < len(times) - 1:
@@ -176,7 +180,7 @@ def profile_chart(run_dir, case, summary, times, path: Path, size) -> Path:
             chart.line(x_axis, ref, color="black" if steady else color, width=1.5, style="--", label=label)
         if lake and k == len(times) - 1:
             chart.line(x_axis, case.bed(points), color="#555555", width=1.5, label="bed")
-    title = f"{summary.get('case', '')}: {summary.get('method', '').upper()}, {summary.get('particles')} particles"
+    title = f"{summary.case}: {summary.method.upper()}, {summary.particles} particles"
     if case is not None and case.dim == 2:
         title += f", along y = {points[0, 1]:g} m"
     chart.title = title
@@ -191,11 +195,10 @@ def _stretch(extent) -> float:
 
 def plan_view(run_dir, summary, snap, path: Path, size, case=None) -> Path:
     pv = _pyvista()
-    from scipy.spatial import cKDTree
     pos = snap.position
     lo, hi = pos.min(axis=0), pos.max(axis=0)
     stretch = _stretch(hi - lo)
-    cells_pvd = Path(run_dir) / f"{summary.get('case')}_cells.pvd"
+    cells_pvd = Path(run_dir) / f"{summary.case}_cells.pvd"
     mesh = None
     if cells_pvd.exists():
         try:
@@ -225,7 +228,7 @@ def plan_view(run_dir, summary, snap, path: Path, size, case=None) -> Path:
     arrows = _arrows(pos, snap.fields["velocity"][:, :2], stretch, hi - lo)
     if arrows is not None:
         plotter.add_mesh(arrows, color="#e8413c", lighting=False)
-    title = (f"{summary.get('case', '')}: {summary.get('method', '').upper()}, t = {snap.time:g} s, "
+    title = (f"{summary.case}: {summary.method.upper()}, t = {snap.time:g} s, "
              f"{len(pos)} particles" + (f"  (y stretched x{stretch:.3g})" if stretch > 1 else ""))
     plotter.add_text(title, position="upper_left", font_size=11, color="black")
     plotter.view_xy()
@@ -295,7 +298,6 @@ def plot_sweep(sweep_dir: Path, out_dir: Path | None = None, size=(1200, 700)) -
 
 def convergence_chart(data: dict, path: Path, size) -> Path | None:
     pv = _pyvista()
-    from .sweep import NORMS, RESOLUTION_KEYS, format_value
     keys = list(data["sweep"]["vary"])
     group_keys = [k for k in keys if k not in RESOLUTION_KEYS]
     chart = pv.Chart2D(x_label="particle spacing (m)", y_label="depth error (m); E1 (-)")
@@ -341,7 +343,6 @@ def _reference_name(data: dict) -> str:
 
 def sweep_profiles(data: dict, sweep_dir: Path, path: Path, size) -> Path | None:
     pv = _pyvista()
-    from .analysis import reference_depth
     rows = [r for r in data["rows"] if r["status"] == "completed"]
     if not rows:
         return None

@@ -1,8 +1,11 @@
 """Analytic reference solutions (SPEC §6)."""
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -199,10 +202,6 @@ def radial_dambreak_cached(t: float, radius: float, h_inside: float, h_outside: 
     all its workers at one folder so the solution is computed a single time. A cache that cannot be
     written is skipped silently (the solution is then only kept in memory).
     """
-    import hashlib
-    import os
-    from pathlib import Path
-
     params = (float(t), float(radius), float(h_inside), float(h_outside), float(r_max), int(cells), float(g))
     key = "radial_" + hashlib.sha1(repr(tuple(f"{p:.12g}" for p in params)).encode()).hexdigest()[:16]
     if key in _RADIAL_MEMORY:

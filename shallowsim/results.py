@@ -5,18 +5,16 @@ particle fields are those the writers put in every VTU (see output.py).
 """
 from __future__ import annotations
 
-import json
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+import meshio
 import numpy as np
+from scipy.spatial import cKDTree
 
-from .case import CaseError
-
-
-class ResultsError(CaseError):
-    """A run folder that cannot be read: the message names the file."""
+from .errors import ResultsError
+from .summary import read_summary
 
 
 @dataclass
@@ -36,16 +34,6 @@ class Snapshot:
         return self.fields["volume"] / np.maximum(self.depth, 1e-300)
 
 
-def read_summary(run_dir: Path) -> dict:
-    path = Path(run_dir) / "summary.json"
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ResultsError(f"{path}: no such file (not a run folder?)") from None
-    except (OSError, ValueError) as err:
-        raise ResultsError(f"{path}: cannot read ({err})") from None
-
-
 def find_series(run_dir: Path, name: str | None = None) -> Path:
     """The particle series' PVD index in a run folder (`<name>.pvd`, not the NVM `_cells` one)."""
     run_dir = Path(run_dir)
@@ -53,7 +41,7 @@ def find_series(run_dir: Path, name: str | None = None) -> Path:
         return run_dir
     if name is None:
         try:
-            name = read_summary(run_dir).get("case")
+            name = read_summary(run_dir).case
         except ResultsError:
             name = None
     if name and (run_dir / f"{name}.pvd").exists():
@@ -79,7 +67,6 @@ def series_times(pvd: Path) -> list[tuple[float, Path]]:
 
 def read_snapshot(run_dir: Path, time: float | None = None, series: str | None = None) -> Snapshot:
     """The output nearest to `time` (the last one when None) of a run folder or PVD file."""
-    import meshio
     pvd = find_series(run_dir, series)
     steps = series_times(pvd)
     if time is None:
@@ -100,7 +87,6 @@ def interpolator(snapshot: Snapshot, field: str = "depth"):
     1D runs (all particles on y = 0) interpolate in x; 2D runs on the Delaunay triangulation of the
     particles, with the nearest particle's value outside its convex hull.
     """
-    from scipy.spatial import cKDTree
     pos, values = snapshot.position, np.asarray(snapshot.fields[field], dtype=float)
     if np.ptp(pos[:, 1]) == 0.0:
         order = np.argsort(pos[:, 0], kind="stable")
@@ -108,7 +94,7 @@ def interpolator(snapshot: Snapshot, field: str = "depth"):
         return lambda pts: np.interp(np.asarray(pts)[:, 0], xs, vs)
     # linear on the particles' Delaunay triangles by VTK's probe filter (scipy's barycentric
     # transforms take seconds on the near-degenerate triangles of lattice layouts)
-    import pyvista as pv
+    import pyvista as pv   # loads VTK (a second or more): only for the 2D interpolation
     cloud = pv.PolyData(np.column_stack([pos, np.zeros(len(pos))]))
     cloud.point_data["value"] = values
     mesh = cloud.delaunay_2d()

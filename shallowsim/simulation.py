@@ -7,55 +7,30 @@ import time as _time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from . import __version__
 from .analysis import reference_errors
-from .case import Case, CaseError
-from .geometry import seed_particles
+from .case import Case
 from .integrate import LoopResult, run_loop
+from .method import Method, method_spec
 from .output import SeriesWriter, deferred_interrupt, write_json
 from .state import ParticleState
-
-
-def seed_state(case: Case) -> ParticleState:
-    """Particles on the case's lattice, each carrying (initial depth x cell area) of water.
-
-    Cells that would be dry (depth 0) get no particle.
-    """
-    seeding = seed_particles(case.domain, case.particles.spacing, case.particles.layout or "square",
-                             case.particles.center, case.particles.count_requested)
-    pos = seeding.position
-    depth = case.initial.depth_at(pos, case.bed)
-    wet = depth > 0
-    pos, depth, area = pos[wet], depth[wet], seeding.area[wet]
-    n = len(depth)
-    if n == 0:
-        raise CaseError("initial: no particle is wet; check initial.depth / free_surface against the bed")
-    velocity = np.tile(case.initial.velocity, (n, 1))
-    return ParticleState(case.dim, np.ascontiguousarray(pos), velocity, depth * area, depth.copy(),
-                         case.bed(pos), np.arange(n, dtype=np.int64), g=case.g)
-
-
-def make_method(case: Case, spacing: float):
-    if case.method == "sph":
-        from .sph.solver import SPHSolver
-        return SPHSolver(case.sph, case.domain, case.bed, case.g, spacing)
-    from .nvm.solver import NVMSolver
-    return NVMSolver(case.nvm, case.domain, case.bed, case.g, spacing)
+from .summary import RunSummary
 
 
 @dataclass
 class Prepared:
     case: Case
     state: ParticleState
-    method: object
+    method: Method
 
 
 def prepare(case: Case) -> Prepared:
-    """Seed the particles and initialise the method (depth by summation etc.) without running."""
-    method = make_method(case, case.particles.spacing)
-    state = method.seed(case) if hasattr(method, "seed") else seed_state(case)
+    """Build the case's method, seed the particles and initialise the method, without running."""
+    method = method_spec(case.method).build(case)
+    state = method.seed(case)
     method.initialise(state)
     return Prepared(case, state, method)
 
@@ -65,93 +40,79 @@ def first_dt(prepared: Prepared) -> float:
     return t.dt if t.dt is not None else prepared.method.stable_dt(prepared.state, t.cfl)
 
 
-def run(prepared: Prepared, out_dir: Path, on_progress=None) -> dict:
-    """Run to the end time writing the time series in `out_dir`; returns the summary (also summary.json)."""
-    case, state, method = prepared.case, prepared.state, prepared.method
-    out_dir = Path(out_dir)
-    writer = SeriesWriter(out_dir, case.name)
-    initial_volume = state.total_volume
-    summary_path = out_dir / "summary.json"
-    started = _time.time()
+class _Outputs:
+    """The run's time series in a folder: particles (VTU/PVD and XDMF/HDF5) and the method's cells."""
 
-    def summary(result: LoopResult | None, status: str) -> dict:
+    def __init__(self, out_dir: Path, case: Case, method: Method):
+        self.method = method
+        self.particles = SeriesWriter(out_dir, case.name)
+        self.cells = SeriesWriter(out_dir, f"{case.name}_cells", formats=("vtu",)) if method.writes_cells else None
+
+    def __call__(self, state: ParticleState) -> None:
+        with deferred_interrupt():  # Ctrl-C during a write takes effect once the step is complete
+            self.particles.write(state.time, state.position,
+                                 ("vertex", np.arange(state.n, dtype=np.int64).reshape(-1, 1)), state.point_fields())
+            if self.cells is not None:
+                points, sizes, data = self.method.cell_output(state)
+                self.cells.write_polygons(state.time, points, sizes, data)
+
+    @property
+    def times(self) -> list[float]:
+        return self.particles.times
+
+
+def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None) -> RunSummary:
+    """Run to the end time; with `out_dir`, write the time series and summary.json there (without,
+    nothing is written). Returns the summary."""
+    case, state, method = prepared.case, prepared.state, prepared.method
+    initial_volume = state.total_volume
+    started = _time.time()
+    outputs = _Outputs(Path(out_dir), case, method) if out_dir is not None else None
+    summary_path = Path(out_dir) / "summary.json" if out_dir is not None else None
+
+    def summary(result: LoopResult | None, status: str, message: str = "") -> RunSummary:
         final_volume = state.total_volume
         wall = result.wall_seconds if result else 0.0
-        data = {
-            "case": case.name,
-            "description": case.description,
-            "method": case.method,
-            "status": status,
-            "particles": int(state.n),
-            "steps": int(state.step),
-            "end_time": float(state.time),
-            "requested_end_time": case.time.end,
-            "wall_seconds": wall,
-            "startup_seconds": result.startup_seconds if result else 0.0,
-            "particle_steps_per_second": (result.particle_steps / wall) if result and wall > 0 else None,
-            "initial_volume": initial_volume,
-            "final_volume": final_volume,
-            "volume_relative_change": (final_volume - initial_volume) / initial_volume,
-            "output_times": result.output_times if result else [],
-            "spacing": case.particles.spacing,
-            "settings": _settings(case, method),
-            "machine": {"node": platform.node(), "processor": platform.processor() or platform.machine(),
-                        "cpus": os.cpu_count(), "numba_threads": _numba_threads()},
-            "shallowsim_version": __version__,
-            "started": _time.strftime("%Y-%m-%dT%H:%M:%S", _time.localtime(started)),
-        }
-        open_flow = getattr(method, "open_flow", None)
-        flow = open_flow() if open_flow else None
-        if flow is not None:   # water through the open edges: the balance must be round-off small
-            data.update(flow)
-            data["volume_balance"] = final_volume - initial_volume - flow["volume_in"] + flow["volume_out"]
-        diagnostics = getattr(method, "diagnostics", None)
-        if diagnostics:
-            data["diagnostics"] = diagnostics()
-        return data
+        flow = method.open_flow()
+        return RunSummary(
+            case=case.name, description=case.description, method=case.method, status=status, message=message,
+            particles=int(state.n), steps=int(state.step), end_time=float(state.time),
+            requested_end_time=case.time.end, wall_seconds=wall,
+            startup_seconds=result.startup_seconds if result else 0.0,
+            particle_steps_per_second=(result.particle_steps / wall) if result and wall > 0 else None,
+            initial_volume=initial_volume, final_volume=final_volume,
+            volume_relative_change=(final_volume - initial_volume) / initial_volume,
+            output_times=result.output_times if result else [], spacing=case.particles.spacing,
+            settings={"time": dict(case.time.__dict__), "layout": case.particles.layout,
+                      case.method: method.settings()},
+            machine={"node": platform.node(), "processor": platform.processor() or platform.machine(),
+                     "cpus": os.cpu_count(), "numba_threads": _numba_threads()},
+            shallowsim_version=__version__,
+            started=_time.strftime("%Y-%m-%dT%H:%M:%S", _time.localtime(started)),
+            # water through the open edges: the balance must be round-off small
+            open_flow=flow,
+            volume_balance=(final_volume - initial_volume - flow["volume_in"] + flow["volume_out"]
+                            if flow is not None else None),
+            diagnostics=method.diagnostics())
 
-    write_json(summary_path, summary(None, "running"))
-
-    cell_writer = SeriesWriter(out_dir, f"{case.name}_cells", formats=("vtu",)) \
-        if hasattr(method, "cell_output") else None
-
-    def on_output(s):
-        with deferred_interrupt():  # Ctrl-C during a write takes effect once the step is complete
-            writer.write(s.time, s.position, ("vertex", np.arange(s.n, dtype=np.int64).reshape(-1, 1)),
-                         s.point_fields())
-            if cell_writer is not None:
-                points, sizes, data = method.cell_output(s)
-                cell_writer.write_polygons(s.time, points, sizes, data)
-
+    if summary_path is not None:
+        write_json(summary_path, summary(None, "running").to_dict())
     try:
         result = run_loop(state, method, case.time, g=case.g, manning=case.manning,
-                          on_output=on_output, on_progress=on_progress)
+                          on_output=outputs if outputs is not None else (lambda s: None), on_progress=on_progress)
     except OSError as err:  # disk full, folder removed...: keep what was written and say why
         result = LoopResult("failed", f"cannot write outputs in {out_dir}: {err.strerror or err}",
                             state.step, 0.0)
-    result.output_times = writer.times   # what is on disk and indexed
-    data = summary(result, result.status if result.status != "failed" else f"failed: {result.message}")
+    if outputs is not None:
+        result.output_times = outputs.times   # what is on disk and indexed
+    message = "" if result.status == "completed" else result.message
+    record = summary(result, result.status, message)
     if result.status == "completed":
-        data["errors"] = reference_errors(case, method, state)
-    elif result.status == "interrupted":
-        data["status"] = f"interrupted: {result.message}"
-    write_json(summary_path, data)
-    return data
-
-
-def _settings(case: Case, method) -> dict:
-    out = {"time": {k: v for k, v in case.time.__dict__.items()}, "layout": case.particles.layout}
-    if case.method == "sph":
-        out["sph"] = dict(case.sph.__dict__)
-        out["sph"]["momentum"] = getattr(method, "momentum", case.sph.momentum)
-    else:
-        out["nvm"] = dict(case.nvm.__dict__)
-    return out
+        record.errors = reference_errors(case, method, state)
+    if summary_path is not None:
+        write_json(summary_path, record.to_dict())
+    return record
 
 
 def _numba_threads() -> int:
-    try:
-        import numba
-        return int(numba.get_num_threads())
-    except Exception:  # pragma: no cover - numba always present in practice
-        return 1
+    return int(numba.get_num_threads())

@@ -29,22 +29,40 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import math
+import multiprocessing
 import os
 import re
+import signal
 import time
+import uuid
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .case import CaseError, REFERENCE_KINDS, _yaml, load_case, load_yaml
+import numba
+import yaml
+
+from . import simulation
+from .analysis import norms, observed_order, radial_solution
+from .api import numba_threads
+from .case import REFERENCE_KINDS, load_case
+from .catalog import resolve
+from .errors import CaseError, ResultsError
+from .method import method_names
+from .output import atomic_write_text, write_json
+from .results import find_series, interpolator, read_snapshot
+from .summary import RunSummary, read_summary
+from .validation import DOTTED_KEY, check_keys, choice, parse_yaml, load_yaml
 
 SWEEP_KEYS = ("case", "method", "set", "vary", "reference", "out", "workers", "description")
 NORMS = ("L1", "L2", "Linf", "E1")
 RESOLUTION_KEYS = ("particles.spacing", "particles.count")
 ROW_COLUMNS = ("status", "skipped", "spacing", "particles", "steps", "wall_seconds",
                "particle_steps_per_second", "volume_relative_change") + NORMS
-_KEY_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 
 
 class SweepError(CaseError):
@@ -130,7 +148,7 @@ def parse_vary(item: str) -> tuple[str, list]:
         _fail(f"--vary {item}", f"expected KEY=V1,V2,... {example}")
     key, text = item.split("=", 1)
     key = key.strip()
-    if not _KEY_RE.fullmatch(key):
+    if not DOTTED_KEY.fullmatch(key):
         _fail(f"--vary {item}", f"KEY must be a dotted path like particles.spacing {example}")
     pieces = _split_top_level(text)
     if not text.strip() or any(not p for p in pieces):
@@ -138,7 +156,7 @@ def parse_vary(item: str) -> tuple[str, list]:
     values = []
     for p in pieces:
         try:
-            values.append(_yaml(p))
+            values.append(parse_yaml(p))
         except Exception:
             _fail(f"--vary {key}", f"value '{p}' is not valid YAML")
     return key, values
@@ -160,7 +178,6 @@ def _parse_reference(value, where: str, base_dir: Path | None):
             path = Path(value[5:].strip()).expanduser()
             if not path.is_absolute() and base_dir is not None and (base_dir / path).exists():
                 path = base_dir / path
-            from .results import ResultsError, find_series
             try:
                 find_series(path)
             except ResultsError as err:
@@ -180,8 +197,7 @@ def _parse_reference(value, where: str, base_dir: Path | None):
 def _resolve_case(name: str, base_dir: Path | None) -> Path:
     if base_dir is not None and (base_dir / name).exists():
         return base_dir / name
-    from .cli import resolve_case
-    return resolve_case(name)
+    return resolve(name)
 
 
 def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, reference: str | None = None,
@@ -199,12 +215,10 @@ def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, refer
         name, base_dir, source = f"sweep_{case_path.stem}", None, None
     else:
         name, base_dir, source = path.stem, path.parent, path
-    unknown = [k for k in data if k not in SWEEP_KEYS]
-    if unknown:
-        import difflib
-        close = difflib.get_close_matches(str(unknown[0]), SWEEP_KEYS, n=1)
-        hint = f" (did you mean '{close[0]}'?)" if close else f" (valid keys: {', '.join(SWEEP_KEYS)})"
-        _fail(str(unknown[0]), f"unknown sweep key{hint}")
+    try:
+        check_keys(data, "", SWEEP_KEYS, what="sweep key")
+    except CaseError as err:
+        raise SweepError(str(err)) from None
     if not isinstance(data.get("case"), str):
         _fail("case", "is required (a case file or bundled case name)")
     case_path = _resolve_case(data["case"], base_dir) if source is not None else Path(data["case"])
@@ -224,7 +238,7 @@ def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, refer
     if not isinstance(given_vary, dict):
         _fail("vary", "must be a mapping of dotted keys to lists of values")
     for key, values in given_vary.items():
-        if not isinstance(key, str) or not _KEY_RE.fullmatch(key):
+        if not isinstance(key, str) or not DOTTED_KEY.fullmatch(key):
             _fail(f"vary.{key}", "must be a dotted path like particles.spacing")
         if not isinstance(values, list) or not values:
             _fail(f"vary.{key}", "must be a non-empty list of values")
@@ -240,8 +254,11 @@ def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, refer
             _fail(f"vary {key}", f"repeats a value ({', '.join(shown)})")
 
     method = method or data.get("method")
-    if method is not None and method not in ("sph", "nvm"):
-        _fail("method", f"must be sph or nvm, got {method!r}")
+    if method is not None:
+        try:
+            choice({"method": method}, "method", "", method_names())
+        except CaseError as err:
+            raise SweepError(str(err)) from None
     ref_value = reference if reference is not None else data.get("reference")
     ref_where = "--reference" if reference is not None else "reference"
     case_ref, file_ref = _parse_reference(ref_value, ref_where, base_dir)
@@ -261,7 +278,6 @@ def _folder_name(values: dict) -> str:
 
 def expand(spec: SweepSpec, validate: bool = True) -> list[Point]:
     """The points of the sweep in product order (last key fastest), each case validated."""
-    import itertools
     keys = list(spec.vary)
     ref_override = [_override("reference", spec.reference)] if spec.reference is not None else []
     if validate:          # the case itself, then each varied key alone, so a bad key is named as such
@@ -315,21 +331,11 @@ def run_point(task: dict) -> dict:
     """Run one sweep point to its folder and return its row (never raises for a failed run)."""
     if task.get("cache_dir"):
         os.environ["SHALLOWSIM_CACHE"] = task["cache_dir"]
-    if not task.get("threads"):
+    with numba_threads(task.get("threads")):   # restored: a run in the caller's process leaves it as it was
         return _run_point(task)
-    import numba
-    previous = numba.get_num_threads()       # restored: a run in the caller's process leaves it as it was
-    numba.set_num_threads(max(1, min(int(task["threads"]), numba.config.NUMBA_NUM_THREADS)))
-    try:
-        return _run_point(task)
-    finally:
-        numba.set_num_threads(previous)
 
 
 def _run_point(task: dict) -> dict:
-    import yaml
-    from . import simulation
-    from .output import atomic_write_text, write_json
     out = Path(task["out_dir"])
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -340,36 +346,40 @@ def _run_point(task: dict) -> dict:
         prepared = simulation.prepare(case)
         summary = simulation.run(prepared, out)
     except CaseError as err:
-        return _row(task, None, f"failed: {err}")
+        return row_of(task, None, f"failed: {err}")
     except Exception as err:  # a crash inside the method must not sink the sweep
-        return _row(task, None, f"failed: {type(err).__name__}: {' '.join(str(err).split())}")
-    return _row(task, summary, summary["status"])
+        return row_of(task, None, f"failed: {type(err).__name__}: {' '.join(str(err).split())}")
+    return row_of(task, summary, summary.status_line)
 
 
-def _row(task: dict, summary: dict | None, status: str, skipped: bool = False) -> dict:
+def row_of(task: dict, summary: RunSummary | None, status: str, skipped: bool = False) -> dict:
+    """The sweep table's row of a task: its varied values, status and the summary's figures."""
     row = {"run": task["name"], **task["values"], "status": status, "skipped": skipped}
-    s = summary or {}
-    errors = s.get("errors") or {}
-    row.update({"spacing": s.get("spacing"), "particles": s.get("particles"), "steps": s.get("steps"),
-                "wall_seconds": s.get("wall_seconds"),
-                "particle_steps_per_second": s.get("particle_steps_per_second"),
-                # with open edges, what matters is the balance V_end - V_start - V_in + V_out
-                "volume_relative_change": (s["volume_balance"] / s["initial_volume"] if "volume_balance" in s
-                                           else s.get("volume_relative_change")),
-                "L1": errors.get("L1"), "L2": errors.get("L2"), "Linf": errors.get("Linf"),
+    errors = summary.errors if summary is not None else {}
+    if summary is None:
+        figures = dict.fromkeys(("spacing", "particles", "steps", "wall_seconds", "particle_steps_per_second",
+                                 "volume_relative_change"))
+    else:
+        figures = {"spacing": summary.spacing, "particles": summary.particles, "steps": summary.steps,
+                   "wall_seconds": summary.wall_seconds,
+                   "particle_steps_per_second": summary.particle_steps_per_second,
+                   # with open edges, what matters is the balance V_end - V_start - V_in + V_out
+                   "volume_relative_change": summary.volume_error}
+    row.update(figures)
+    row.update({"L1": errors.get("L1"), "L2": errors.get("L2"), "Linf": errors.get("Linf"),
                 "E1": errors.get("E1_axis", errors.get("E1")),
                 "reference": errors.get("reference"), "errors": errors, "folder": task["out_dir"]})
     return row
 
 
-def _completed_summary(task: dict) -> dict | None:
+def completed_summary(task: dict) -> RunSummary | None:
     """The summary of a completed earlier run of this very point, else None."""
     out = Path(task["out_dir"])
     try:
-        summary = json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError):
+        summary = read_summary(out)
+    except ResultsError:
         return None
-    if summary.get("status") != "completed":
+    if not summary.completed:
         return None
     try:
         identity = json.loads((out / "point.json").read_text())
@@ -385,12 +395,11 @@ def _completed_summary(task: dict) -> dict | None:
 # --------------------------------------------------------------------------- execution
 def _init_worker(threads: int | None):
     if threads:
-        import numba
         numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
 
 
-def _failed_row(task: dict, message: str) -> dict:
-    return _row(task, None, " ".join(message.split()))
+def failed_row(task: dict, message: str) -> dict:
+    return row_of(task, None, " ".join(message.split()))
 
 
 def execute(tasks: list[dict], workers: int = 1, scheduler: str | None = None, dask_cluster: bool = False,
@@ -423,10 +432,6 @@ def execute(tasks: list[dict], workers: int = 1, scheduler: str | None = None, d
 
 
 def _execute_pool(tasks, workers, done):
-    import multiprocessing
-    import signal
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
     threads = tasks[0].get("threads") if tasks else None
     pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_worker, initargs=(threads,))
@@ -437,9 +442,9 @@ def _execute_pool(tasks, workers, done):
             try:
                 row = fut.result()
             except BrokenProcessPool:
-                row = _failed_row(tasks[i], "failed: the worker process died (out of memory?)")
+                row = failed_row(tasks[i], "failed: the worker process died (out of memory?)")
             except Exception as err:
-                row = _failed_row(tasks[i], f"failed: {type(err).__name__}: {err}")
+                row = failed_row(tasks[i], f"failed: {type(err).__name__}: {err}")
             done(i, row)
     except KeyboardInterrupt:
         pool.shutdown(wait=False, cancel_futures=True)
@@ -455,18 +460,17 @@ def _execute_pool(tasks, workers, done):
 
 def _execute_dask(tasks, workers, scheduler, done):
     try:
-        import distributed
+        import distributed   # optional (the cluster extra): imported only when a sweep asks for Dask
     except ImportError:
         raise SweepError("--scheduler / --dask-cluster need dask.distributed: "
                          "pip install 'shallowsim[cluster]'") from None
-    import uuid
     cluster = None
     where = f"--scheduler {scheduler}" if scheduler else "--dask-cluster"
     try:
         if scheduler:
             client = distributed.Client(scheduler, timeout="20s")
         else:
-            import dask
+            import dask   # optional, as above
             address = dask.config.get("scheduler-address", None)
             if address:
                 client = distributed.Client(address, timeout="20s")
@@ -485,7 +489,7 @@ def _execute_dask(tasks, workers, scheduler, done):
             try:
                 row = fut.result()
             except Exception as err:  # a worker lost or a task error: reported in the row
-                row = _failed_row(tasks[i], f"failed: {type(err).__name__}: {err}")
+                row = failed_row(tasks[i], f"failed: {type(err).__name__}: {err}")
             done(i, row)
     except KeyboardInterrupt:
         client.cancel(list(futures))
@@ -513,9 +517,9 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, threads: int | None =
     rows: list[dict | None] = [None] * len(tasks)
     todo = []
     for i, task in enumerate(tasks):
-        summary = _completed_summary(task) if resume else None
+        summary = completed_summary(task) if resume else None
         if summary is not None:
-            rows[i] = _row(task, summary, "completed", skipped=True)
+            rows[i] = row_of(task, summary, "completed", skipped=True)
         else:
             todo.append(i)
     messages = []
@@ -529,7 +533,7 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, threads: int | None =
         new = getattr(err, "rows", [None] * len(todo))
         interrupted = True
     for i, row in zip(todo, new):
-        rows[i] = row if row is not None else _failed_row(tasks[i], "not run (interrupted)")
+        rows[i] = row if row is not None else failed_row(tasks[i], "not run (interrupted)")
     if spec.file_reference is not None:
         _file_reference_norms(spec, rows)
     orders = observed_orders(rows, list(spec.vary))
@@ -550,7 +554,6 @@ class SweepInterrupted(KeyboardInterrupt):
 
 def _prepare_references(points: list[Point], cache_dir: Path) -> None:
     """Compute the radial reference once per parameter set, into the cache the workers read."""
-    from .analysis import radial_solution
     done = set()
     previous = os.environ.get("SHALLOWSIM_CACHE")
     os.environ["SHALLOWSIM_CACHE"] = str(cache_dir)
@@ -576,8 +579,6 @@ def _group_key(row: dict, keys: list[str]) -> tuple:
 
 
 def _file_reference_norms(spec: SweepSpec, rows: list[dict]) -> None:
-    from .analysis import norms
-    from .results import ResultsError, interpolator, read_snapshot
     keys = list(spec.vary)
     reference_of: dict[tuple, str] = {}
     if spec.file_reference == "finest":
@@ -613,7 +614,6 @@ def _file_reference_norms(spec: SweepSpec, rows: list[dict]) -> None:
 
 def observed_orders(rows: list[dict], keys: list[str]) -> list[dict]:
     """Per group of the non-resolution varied keys: the fitted order of each norm against spacing."""
-    from .analysis import observed_order
     groups: dict[tuple, list] = {}
     for row in rows:
         groups.setdefault(_group_key(row, keys), []).append(row)
@@ -637,7 +637,6 @@ def _columns(keys: list[str]) -> list[str]:
 
 
 def write_tables(spec: SweepSpec, rows: list[dict], orders: list[dict]) -> tuple[Path, Path]:
-    from .output import atomic_write_text, write_json
     out = Path(spec.out_dir)
     cols = _columns(list(spec.vary))
     buf = io.StringIO()

@@ -6,22 +6,20 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-os.environ.setdefault("SHALLOWSIM_CASES", str(ROOT / "cases"))
 
 
 @pytest.fixture
 def cases_dir():
-    return ROOT / "cases"
+    return ROOT / "shallowsim" / "cases"
 
 
 def run_case(case_name_or_path, overrides=(), method=None):
     """Run a case without writing files; returns (case, prepared, loop result, initial water volume)."""
     from shallowsim.case import load_case
-    from shallowsim.cli import resolve_case
     from shallowsim.integrate import run_loop
     from shallowsim import simulation
 
-    case = load_case(resolve_case(str(case_name_or_path)), list(overrides), method)
+    case = load_case(str(case_name_or_path), list(overrides), method)
     prepared = simulation.prepare(case)
     initial_volume = prepared.state.total_volume
     result = run_loop(prepared.state, prepared.method, case.time, g=case.g, manning=case.manning,

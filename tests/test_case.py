@@ -254,7 +254,7 @@ def test_bad_choice_suggests_closest(key, value, suggestion):
 
 
 def test_bad_choice_lists_the_choices():
-    expect_error(dambreak_1d(**{"method": 7}), "method", "must be one of sph, nvm, got a number (7)")
+    expect_error(dambreak_1d(**{"method": 7}), "method", "must be one of nvm, sph, got a number (7)")
     expect_error(dambreak_1d(**{"sph.viscosity": "zzz"}), "sph.viscosity", "monaghan, riemann")
 
 
@@ -405,11 +405,11 @@ def test_stoker_reference_takes_the_dam():
 def test_sph_preset_source_gives_the_source_settings():
     case = parse_case(dambreak_1d(sph={"preset": "source"}))
     for key, value in SOURCE_PRESET.items():
-        assert getattr(case.sph, key) == value, key
+        assert getattr(case.options["sph"], key) == value, key
     # keys given next to the preset override it
     case = parse_case(dambreak_1d(sph={"preset": "source", "viscosity": "monaghan"}))
-    assert case.sph.viscosity == "monaghan" and case.sph.kernel == SOURCE_PRESET["kernel"]
-    assert parse_case(dambreak_1d(sph={"preset": "default"})).sph == SPHParameters()
+    assert case.options["sph"].viscosity == "monaghan" and case.options["sph"].kernel == SOURCE_PRESET["kernel"]
+    assert parse_case(dambreak_1d(sph={"preset": "default"})).options["sph"] == SPHParameters()
 
 
 def test_truncated_gaussian_needs_fixed_smoothing_length():
@@ -584,7 +584,7 @@ def test_set_typed_values(case_file):
     case = load_case(case_file, ["time.dt=1e-3"])
     assert case.time.dt == 1e-3
     case = load_case(case_file, ["initial.depth.upstream=7", "sph.kernel=gaussian", "time.end=4"])
-    assert case.initial.depth.upstream == 7.0 and case.sph.kernel == "gaussian" and case.time.end == 4.0
+    assert case.initial.depth.upstream == 7.0 and case.options["sph"].kernel == "gaussian" and case.time.end == 4.0
     case = load_case(case_file, ["time.output_times=[0.5, 1.5]"])
     assert case.time.output_interval is None and list(case.time.output_times()) == [0, 0.5, 1.5, 2]
 
@@ -632,7 +632,7 @@ def test_set_invalid_key_path(case_file):
 def test_method_override(case_file):
     lowered = load_case(case_file, [], "nvm")   # case_file is 1D: NVM solves it as a channel
     spacing = lowered.particles.spacing
-    assert lowered.dim == 2 and lowered.domain.along_x_only and lowered.particles.layout == "square"
+    assert lowered.dim == 2 and lowered.parameters.columns and lowered.particles.layout == "square"
     assert np.allclose(lowered.domain.bounds[1][1], 4 * spacing)
     assert any("solved as a channel 4 spacings" in w for w in lowered.warnings)
     two_d = ["domain.rectangle={x: [0, 10], y: [0, 2]}", "initial.depth=1.0", "reference=null"]

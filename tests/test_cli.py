@@ -65,9 +65,8 @@ def console_script() -> str:
 
 
 def run_script(*args, cwd=None):
-    env = dict(os.environ, SHALLOWSIM_CASES=str(Path(__file__).resolve().parent.parent / "cases"))
     return subprocess.run([console_script(), *map(str, args)], capture_output=True, text=True, timeout=300,
-                          cwd=cwd, env=env)
+                          cwd=cwd)
 
 
 # --------------------------------------------------------------------------- bad input -> exit 2
@@ -85,7 +84,7 @@ def test_bad_case_file_exit_2(runner, tmp_path, command):
     ("name: x\nmethod: sph\ntime: [1, 2\n", ["bad.yaml: not valid YAML at line", "line 3"]),
     ("- just\n- a list\n", ["must be a YAML mapping"]),
     (BAD_CASE.replace("count: 10", "count: 10, spacing: 1"), ["particles: give exactly one of spacing or count"]),
-    (BAD_CASE.replace("method: sph", "method: spf"), ["method: must be one of sph, nvm", "did you mean 'sph'?"]),
+    (BAD_CASE.replace("method: sph", "method: spf"), ["method: must be one of nvm, sph", "did you mean 'sph'?"]),
 ])
 def test_malformed_case_files_exit_2(runner, tmp_path, text, fragments):
     path = tmp_path / "bad.yaml"
@@ -130,7 +129,8 @@ def test_click_usage_errors_exit_2(runner):
     result = runner.invoke(main, ["run", "dambreak_1d_sph", "--threads", "0"])
     assert result.exit_code == 2 and "Traceback" not in result.output
     result = runner.invoke(main, ["run", "dambreak_1d_sph", "--method", "fvm"])
-    assert result.exit_code == 2 and "'fvm' is not one of" in result.stderr
+    assert result.exit_code == 2
+    assert result.stderr == "error: --method: must be one of nvm, sph, got 'fvm'; did you mean 'nvm'?\n"
 
 
 # --------------------------------------------------------------------------- cases / check

@@ -24,6 +24,7 @@ import pytest
 from shallowsim import simulation
 from shallowsim.case import parse_case
 from shallowsim.integrate import apply_friction, run_loop
+from shallowsim.method import Method
 from shallowsim.reference import normal_depth
 from shallowsim.state import ParticleState
 
@@ -143,15 +144,18 @@ def test_normal_depth_is_the_loops_uniform_flow():
     q, slope = 2.0, 1e-3
     h = normal_depth(q, N, slope)
 
-    class Slope:
+    class Slope(Method):
+        def initialise(self, state):
+            pass
+
         def accelerations(self, state, velocity):
             return np.tile([G * slope, 0.0], (state.n, 1))
 
         def stable_dt(self, state, cfl):
             return 0.5
 
-        def constrain(self, state, velocity):
-            return 0
+        def sample_depth(self, state, points):
+            return np.full(len(points), h)
 
     state = ParticleState(1, np.zeros((1, 2)), np.zeros((1, 2)), np.ones(1), np.array([h]), np.zeros(1),
                           np.arange(1))

@@ -1,11 +1,12 @@
-"""Domains, seeding and walls (shallowsim/geometry.py)."""
+"""Domains (geometry.py), lattice seeding (lattice.py) and SPH's wall ghosts (sph/walls.py)."""
 import math
 
 import numpy as np
 import pytest
 
-from shallowsim.geometry import (Domain, clip_to_convex, points_in_polygon, polygon_centroid, seed_particles,
-                                 self_intersection, signed_area)
+from shallowsim.geometry import Domain, clip_to_convex, points_in_polygon, polygon_centroid, self_intersection, signed_area
+from shallowsim.lattice import seed_particles
+from shallowsim.sph.walls import mirror_particles
 
 RECT = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 30.0], [0.0, 30.0]])
 TRIANGLE = np.array([[0.0, 0.0], [50.0, 3.0], [17.0, 41.0]])
@@ -221,7 +222,7 @@ def test_mirror_rectangle():
     # make sure there are particles in every corner square
     pos = np.vstack([pos, [[0.2, 0.3], [9.5, 0.1], [9.9, 3.9], [0.6, 3.1]]])
     vel = rng.normal(size=pos.shape)
-    gp, gv, src = domain.mirror_particles(pos, vel, radius)
+    gp, gv, src = mirror_particles(domain, pos, vel, radius)
     assert len(gp) == len(gv) == len(src)
     assert not np.any(domain.contains(gp)), "a ghost lies inside the domain"
     expected = []
@@ -250,7 +251,7 @@ def test_mirror_respects_edge_kinds():
     domain = Domain(2, np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 4.0], [0.0, 4.0]]),
                     ["wall", "outflow", "wall", "wall"])
     pos = np.array([[9.5, 2.0], [9.5, 0.5]])
-    gp, _, src = domain.mirror_particles(pos, np.zeros_like(pos), 1.0)
+    gp, _, src = mirror_particles(domain, pos, np.zeros_like(pos), 1.0)
     # no ghost across x = 10; the bottom wall still mirrors the second one, no corner ghost
     assert np.all(gp[:, 0] < 10.0)
     assert gp.tolist() == [[9.5, -0.5]] and src.tolist() == [1]
@@ -260,7 +261,7 @@ def test_mirror_interval():
     d = Domain.interval(0.0, 10.0)
     pos = np.array([[0.3, 0.0], [5.0, 0.0], [9.0, 0.0], [9.8, 0.0]])
     vel = np.array([[-1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [0.5, 0.0]])
-    gp, gv, src = d.mirror_particles(pos, vel, 1.5)
+    gp, gv, src = mirror_particles(d, pos, vel, 1.5)
     order = np.argsort(gp[:, 0])
     assert np.allclose(gp[order, 0], [-0.3, 10.2, 11.0])
     assert np.allclose(gv[order, 0], [1.0, -0.5, -3.0])
@@ -274,7 +275,7 @@ def test_mirror_non_convex(verts):
     radius = 3.0
     pos = _random_inside(domain, 3000, rng)
     vel = rng.normal(size=pos.shape)
-    gp, gv, src = domain.mirror_particles(pos, vel, radius)
+    gp, gv, src = mirror_particles(domain, pos, vel, radius)
     assert len(gp) > 0
     assert not np.any(domain.contains(gp)), "a ghost landed inside the fluid"
     # every ghost is a reflection of its source across one wall line, or a point reflection at a convex corner
@@ -291,7 +292,7 @@ def test_mirror_non_convex(verts):
     assert np.all(np.linalg.norm(gp - p, axis=1) < 2 * math.sqrt(2) * radius)
     # a particle near a wall, far from corners, gets exactly its one mirror
     probe = np.array([[12.0, 1.0]])
-    g, u, s = domain.mirror_particles(probe, np.array([[1.0, -2.0]]), radius)
+    g, u, s = mirror_particles(domain, probe, np.array([[1.0, -2.0]]), radius)
     assert np.allclose(g, [[12.0, -1.0]]) and np.allclose(u, [[1.0, 2.0]]) and s.tolist() == [0]
 
 
@@ -303,14 +304,14 @@ def test_mirror_discards_ghosts_landing_in_the_fluid_beyond_a_thin_wall():
     domain = Domain(2, verts)
     pos = np.array([[16.5, 12.0], [23.5, 12.0], [18.0, 12.0], [10.0, 10.0]])
     vel = np.array([[1.0, 0.5], [-1.0, 0.5], [1.0, 0.0], [0.0, 0.0]])
-    gp, gv, src = domain.mirror_particles(pos, vel, 3.0)
+    gp, gv, src = mirror_particles(domain, pos, vel, 3.0)
     assert not np.any(domain.contains(gp))
     assert 0 not in src and 1 not in src and 3 not in src            # their mirrors would be fluid / none
     assert np.allclose(gp[src == 2], [[20.0, 12.0]]) and np.allclose(gv[src == 2], [[-1.0, 0.0]])
     # the random check on this domain as well
     rng = np.random.default_rng(8)
     pos = _random_inside(domain, 2000, rng)
-    gp, _, _ = domain.mirror_particles(pos, rng.normal(size=pos.shape), 3.0)
+    gp, _, _ = mirror_particles(domain, pos, rng.normal(size=pos.shape), 3.0)
     assert len(gp) > 0 and not np.any(domain.contains(gp))
 
 

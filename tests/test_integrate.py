@@ -8,6 +8,7 @@ import pytest
 from shallowsim.case import TimeSpec
 from shallowsim.integrate import (Euler, LoopResult, Newmark, apply_friction, check_state, make_integrator,
                                   run_loop)
+from shallowsim.method import Method
 from shallowsim.state import ParticleState
 
 G = 9.81
@@ -29,8 +30,8 @@ def spec(end, dt=None, cfl=None, interval=None, integrator="newmark", beta=0.0, 
                     output_list=output_list)
 
 
-class Mock:
-    """a = -omega^2 x - c u + a0, with a fixed or scripted stable time step."""
+class Mock(Method):
+    """a = -omega^2 x - c u + a0, with a fixed or scripted stable time step: the loop needs nothing else."""
 
     def __init__(self, omega=0.0, damping=0.0, a0=(0.0, 0.0), dt=0.1):
         self.omega, self.damping, self.a0, self.dt = omega, damping, np.asarray(a0, dtype=float), dt
@@ -47,6 +48,12 @@ class Mock:
     def constrain(self, state, velocity):
         self.constrained += 1
         return 0
+
+    def initialise(self, state):
+        pass
+
+    def sample_depth(self, state, points):
+        return np.zeros(len(points))
 
 
 def run(state, method, ts, manning=0.0, **kw):

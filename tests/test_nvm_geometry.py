@@ -19,7 +19,8 @@ from shallowsim.geometry import Domain, points_in_polygon
 from shallowsim.nvm import geometry as geo
 from shallowsim.nvm import seeding
 from shallowsim.nvm.interpolation import LAPLACE, SIBSON, interpolate_fields, weights
-from shallowsim.nvm.masscells import CORNER, INTERIOR, MassCells, remap_volumes
+from shallowsim.nvm.masscells import CORNER, INTERIOR, MassCells
+from shallowsim.nvm.remap import remap_volumes
 
 SQUARE = Domain(2, np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]))
 L_SHAPE = Domain(2, np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 4.0], [4.0, 4.0], [4.0, 10.0], [0.0, 10.0]]))

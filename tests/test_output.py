@@ -26,7 +26,7 @@ from shallowsim import output, simulation
 from shallowsim.case import load_case
 
 ROOT = Path(__file__).resolve().parent.parent
-CASE = ROOT / "cases" / "dambreak_channel_sph.yaml"
+CASE = ROOT / "shallowsim" / "cases" / "dambreak_channel_sph.yaml"
 NAME = "dambreak_channel_sph"
 OVERRIDES = ["particles.count=1200", "time.end=3", "time.output_interval=1"]
 TIMES = [0.0, 1.0, 2.0, 3.0]
@@ -38,7 +38,7 @@ G = 9.81
 
 def run_case(out_dir, overrides, on_progress=None) -> dict:
     case = load_case(CASE, list(overrides))
-    return simulation.run(simulation.prepare(case), out_dir, on_progress=on_progress)
+    return simulation.run(simulation.prepare(case), out_dir, on_progress=on_progress).to_dict()
 
 
 def pvd_entries(path: Path) -> list[tuple[float, str]]:

@@ -147,7 +147,7 @@ def test_product_of_two_keys_and_folder_names(tmp_path):
     assert [p.name for p in points] == [
         "particles.spacing=4,sph.smoothing=1.6", "particles.spacing=4,sph.smoothing=2",
         "particles.spacing=2,sph.smoothing=1.6", "particles.spacing=2,sph.smoothing=2"]
-    assert points[3].case.sph.smoothing == 2.0 and points[3].case.particles.spacing == 2.0
+    assert points[3].case.options["sph"].smoothing == 2.0 and points[3].case.particles.spacing == 2.0
     # orders are fitted per value of the other key
     rows = [{"run": p.name, **p.values, "status": "completed", "spacing": p.values["particles.spacing"],
              "L1": 0.1 * p.values["particles.spacing"] ** (1 if p.values["sph.smoothing"] == 2 else 2),

@@ -15,6 +15,7 @@ from click.testing import CliRunner
 from conftest import run_case
 from shallowsim.analysis import reference_errors
 from shallowsim.cli import main
+from shallowsim.nvm.wetedge import remap_wet_edge
 from shallowsim.reference import ritter
 
 G = 9.81
@@ -89,10 +90,9 @@ def test_beach_runup_completes_and_conserves_volume():
     as in Ritter's case) and is back at 0.96 m by 40 s (SPH 0.93 m)."""
     from shallowsim import simulation
     from shallowsim.case import load_case
-    from shallowsim.cli import resolve_case
     from shallowsim.integrate import run_loop
 
-    case = load_case(resolve_case("beach_runup_sph"), ["time.output_interval=0.5"], "nvm")
+    case = load_case("beach_runup_sph", ["time.output_interval=0.5"], "nvm")
     prep = simulation.prepare(case)
     state, method = prep.state, prep.method
     volume = state.total_volume
@@ -114,8 +114,8 @@ def test_beach_runup_completes_and_conserves_volume():
 
 def _wet_edge_distance(points, mass):
     """Brute-force distance from each point to the old wet edge (the cells' edges used once, off the walls)."""
-    from shallowsim.nvm.masscells import _wet_edges
-    _, a, b = _wet_edges(mass.poly_vert, mass.vert_index, mass.vertices,
+    from shallowsim.nvm.masscells import wet_edges
+    _, a, b = wet_edges(mass.poly_vert, mass.vert_index, mass.vertices,
                          np.array([[0.0, 0.0], [1000.0, 0.0], [1000.0, 20.0], [0.0, 20.0]]))
     pa, pb = mass.vertices[a][None], mass.vertices[b][None]
     edge = pb - pa
@@ -123,8 +123,14 @@ def _wet_edge_distance(points, mass):
     return np.min(np.linalg.norm(points[:, None] - (pa + t[..., None] * edge), axis=2), axis=1)
 
 
+def remap(method, state):
+    """The wet-edge remap of the solver's mass cells onto new ones, the volumes in `state` overlaid."""
+    return remap_wet_edge(method.mass, method.mass.vertices.copy(), state, method.cells, method.domain,
+                          method.packed, method.convex, method.spacing)
+
+
 def test_wet_edge_remap_keeps_the_edge_and_the_water(ritter_channel):
-    """The remap of the mass cells at a wet edge (solver._remap_wet_edge), applied to the end state of the
+    """The remap of the mass cells at a wet edge (wetedge.remap_wet_edge), applied to the end state of the
     Ritter channel: the volume is conserved to round-off, every node keeps some water, the new cells
     tile an area within 1 % of the old wet area, the new wet edge follows the old one (it departs from
     it around the front nodes that ran out of their cells) and the depths are as close to Ritter's as
@@ -132,8 +138,7 @@ def test_wet_edge_remap_keeps_the_edge_and_the_water(ritter_channel):
     case, prep, result, volume = ritter_channel
     method, state = copy.deepcopy(prep.method), copy.deepcopy(prep.state)
     old = copy.deepcopy(method.mass)
-    method._remap_wet_edge(state, method.mass.vertices.copy())
-    new = method.mass
+    new = remap(method, state)
     assert state.total_volume == pytest.approx(volume, rel=1e-13)
     assert np.all(state.volume > 0) and new.distorted() == 0
     assert new.polygon_areas().sum() == pytest.approx(old.polygon_areas().sum(), rel=0.01)
@@ -150,10 +155,10 @@ def test_wet_edge_remap_keeps_the_edge_and_the_water(ritter_channel):
     front = int(np.argmax(state.position[:, 0]))
     state.position[front, 0] = method.mass.vertices[method.mass.free, 0].max() + 3 * case.particles.spacing
     assert method.mass.owner_at(state.position[front][None])[0] == -1
-    method._remap_wet_edge(state, method.mass.vertices.copy())
+    new = remap(method, state)
     assert state.total_volume == pytest.approx(volume, rel=1e-13)
     assert np.all(state.volume > 0)
-    assert method.mass.owner_at(state.position[front][None])[0] == front
+    assert new.owner_at(state.position[front][None])[0] == front
 
 
 @pytest.mark.slow   # 40-60 s; the 2D beach run-up below exercises the remap in the default suite

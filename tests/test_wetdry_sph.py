@@ -20,7 +20,6 @@ from conftest import run_in_memory
 from shallowsim import simulation
 from shallowsim.analysis import reference_errors
 from shallowsim.case import load_case
-from shallowsim.cli import resolve_case
 from shallowsim.integrate import run_loop
 
 G = 9.81
@@ -32,7 +31,7 @@ def material_lag(t, h_left, dx, g=G):
 
 
 def run_case(name, overrides=(), on_output=None):
-    case = load_case(resolve_case(name), list(overrides))
+    case = load_case(name, list(overrides))
     prepared = simulation.prepare(case)
     seeded = prepared.state.position.copy(), prepared.state.volume.copy()
     result = run_loop(prepared.state, prepared.method, case.time, g=case.g, manning=case.manning,
@@ -97,7 +96,7 @@ def test_ritter_front_particles_keep_sane_smoothing_lengths(ritter_runs):
     """The thin tip particles' l = 1.6 m / h grows (about 57 m at the tip at dx = 1), but stays finite and
     follows their spacing: the neighbour list and the time step cope (the run completes, dt > 0)."""
     prep = ritter_runs[1.0]["prep"]
-    l = prep.method.smoothing_length
+    l = prep.state.arrays["smoothing_length"]
     assert np.all(np.isfinite(l)) and l.min() == pytest.approx(1.6, rel=0.05) and l.max() < 100.0
     assert prep.method.stable_dt(prep.state, 0.4) > 0.01
 

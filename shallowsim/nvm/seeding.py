@@ -2,15 +2,19 @@
 
 Nodes on the boundary make the Delaunay triangulation cover the whole domain, so
 natural-neighbour interpolation is exact for linear fields up to and on the walls.
-Interior lattice points closer than half a spacing to a wall are dropped.
+Interior lattice points closer than half a spacing to a wall are dropped. With open
+edges, the buffers' nodes are added (buffers.py); with dry land, `wet` says which nodes
+carry water (the solver keeps only those, see wetedge.py).
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..geometry import Domain, points_in_polygon
+from .walls import node_kinds
 
 EDGE_NONE = -1   # interior node
 
@@ -74,3 +78,36 @@ def interior_lattice(domain: Domain, spacing: float, layout: str, center=None, j
     inside = points_in_polygon(pts, domain.vertices)
     pts = pts[inside]
     return pts[domain.edge_distance(pts) >= 0.5 * spacing - 1e-12]
+
+
+@dataclass
+class SeededNodes:
+    position: np.ndarray     # (N, 2), wall nodes first
+    node_kind: np.ndarray    # walls.node_kinds against the nodes' domain
+    frame_of: np.ndarray     # the open-edge buffer of each node, -1 in the flow
+    depth: np.ndarray        # the initial depth at each node
+    wet: np.ndarray          # nodes that carry water (buffer nodes always do)
+
+
+def seed_nodes(case, physical: Domain, domain: Domain, buffers, spacing: float, jitter: float,
+               columns: bool) -> SeededNodes:
+    """All nodes at t = 0, wet and dry: on the walls of the `physical` domain, an interior lattice
+    (or, for a 1D case's channel, columns of nodes at the wall nodes' x that move as one), and the
+    open edges' buffer nodes; kinds against `domain` (the physical one with the buffers' strips)."""
+    bpos, _, _ = boundary_nodes(physical, spacing)
+    if columns:
+        (a, y0), (b, y1) = physical.bounds
+        xs = np.unique(bpos[(bpos[:, 1] == y0) & (bpos[:, 0] > a) & (bpos[:, 0] < b), 0])
+        lanes = np.arange(y0 + 0.5 * spacing, y1 - 0.25 * spacing, spacing)
+        inner = np.column_stack([np.repeat(xs, len(lanes)), np.tile(lanes, len(xs))])
+    else:
+        inner = interior_lattice(physical, spacing, case.particles.layout or "hex", case.particles.center, jitter)
+    pos = np.concatenate([bpos, inner])
+    frame_of = np.full(len(pos), -1, dtype=np.int64)
+    if buffers is not None:
+        frame_of, extra, extra_frame = buffers.initial_nodes(pos)
+        pos, frame_of = np.concatenate([pos, extra]), np.concatenate([frame_of, extra_frame])
+    pos = np.ascontiguousarray(pos)
+    depth = case.initial.depth_at(pos, case.bed)
+    return SeededNodes(pos, node_kinds(pos, domain, spacing), frame_of, np.maximum(depth, 0.0),
+                       (depth > 0) | (frame_of >= 0))

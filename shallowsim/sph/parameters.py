@@ -1,25 +1,36 @@
-"""Numerical parameters of the SPH method, with the defaults that measured best (see README)."""
+"""Numerical parameters of the SPH method, with the defaults that measured best (see README).
+
+Each field declares the values it accepts; `validation.parse_options` checks a case's `sph:`
+section against these declarations.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..validation import option_choice, option_flag, option_number
+
+KERNEL_NAMES = ("gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2")
+
 
 @dataclass
 class SPHParameters:
-    kernel: str = "wendland_c2"        # gaussian | gaussian_truncated | cubic_spline | wendland_c2
-    smoothing: float = 1.6             # l = smoothing x spacing (x (volume/depth)^(1/dim) when variable)
-    kappa: float = 2.0                 # Gaussian cut-off radius in units of l
-    smoothing_length: str = "variable"  # variable | fixed
-    correction: str = "none"           # none | partial | full (Shepard correction of grad W)
-    viscosity: str = "monaghan"        # monaghan | riemann
-    alpha: float = 1.0                 # viscosity coefficient (Riemann: scales the source's (5.40))
-    beta: float = 0.0                  # Monaghan's quadratic coefficient
-    eps: float = 0.01                  # regularisation of 1/r, relative to l
-    momentum: str = "auto"             # auto | conservative | balanced | source
-    initial_mass: str = "area"         # area | fit
-    moment_correction: bool = True     # difference terms (bed, or eta when balanced) exact for linear fields
+    kernel: str = option_choice("wendland_c2", KERNEL_NAMES)
+    smoothing: float = option_number(1.6, minimum=0.5, maximum=6.0,
+                                     help="l = smoothing x spacing (x (volume/depth)^(1/dim) when variable)")
+    kappa: float = option_number(2.0, minimum=1.0, maximum=5.0, help="Gaussian cut-off radius in units of l")
+    smoothing_length: str = option_choice("variable", ("variable", "fixed"))
+    correction: str = option_choice("none", ("none", "partial", "full"), help="Shepard correction of grad W")
+    viscosity: str = option_choice("monaghan", ("monaghan", "riemann"))
+    alpha: float = option_number(1.0, minimum=0, help="viscosity coefficient (Riemann: scales the source's (5.40))")
+    beta: float = option_number(0.0, minimum=0, help="Monaghan's quadratic coefficient")
+    eps: float = option_number(0.01, exclusive_minimum=0, maximum=1.0, help="regularisation of 1/r, relative to l")
+    momentum: str = option_choice("auto", ("auto", "conservative", "balanced", "source"))
+    initial_mass: str = option_choice("area", ("area", "fit"))
+    moment_correction: bool = option_flag(True, help="difference terms (bed, or eta when balanced) exact for "
+                                                     "linear fields")
 
 
 #: the source's own scheme (chapter 5): `sph: {preset: source}`
 SOURCE_PRESET = dict(kernel="gaussian_truncated", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
                      correction="partial", viscosity="riemann", momentum="source")
+PRESETS = {"source": SOURCE_PRESET}

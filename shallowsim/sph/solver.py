@@ -1,8 +1,8 @@
 """The SPH method for the shallow-water equations (SPEC §2, source chapter 5).
 
-`SPHSolver` owns everything method-specific: smoothing lengths, wall ghosts,
-the bucket grid and neighbour list, the compiled pair loops. The time loop sees
-`initialise`, `accelerations`, `stable_dt` and `constrain`.
+`SPHSolver` owns everything method-specific: smoothing lengths (kept in the particle
+state's arrays, with each particle's nominal volume), wall ghosts, the bucket grid and
+neighbour list, the compiled pair loops. It implements `method.Method`.
 
 One evaluation: mirror the particles near walls into ghosts, bucket-sort real and
 ghost particles, build the neighbour list (with room for the smoothing lengths to
@@ -14,10 +14,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.linalg import spsolve
 
-from ..boundaries import ParticleBuffers
 from ..geometry import Domain
-from . import kernels, pairs
+from ..method import Method
+from . import kernels, pairs, walls
+from .buffers import ParticleBuffers
+from .seeding import seed
 from .parameters import SPHParameters
 from .neighbours import build_grid, neighbour_list
 
@@ -46,7 +50,7 @@ class _Work:
     omega: np.ndarray | None = None
 
 
-class SPHSolver:
+class SPHSolver(Method):
     name = "sph"
 
     def __init__(self, params: SPHParameters, domain: Domain, bed, g: float, spacing: float):
@@ -70,12 +74,14 @@ class SPHSolver:
         self.correction = _CORRECTIONS[params.correction]
         # first-moment correction of the difference terms; on a flat bed the conservative form has none
         self.moment_fix = params.moment_correction and (momentum == "balanced" or not getattr(bed, "is_constant", False))
-        self.smoothing_length = np.empty(0)
         self.n_ghosts = 0
         self.list_rebuilds = 0
         self.wall_reflections = 0
 
     # ------------------------------------------------------------------ set-up
+    def seed(self, case):
+        return seed(case)
+
     def initialise(self, state) -> None:
         """Smoothing lengths from the seeding spacing, depth by summation, optional mass fitting.
 
@@ -88,9 +94,9 @@ class SPHSolver:
             self.buffers = ParticleBuffers(self.domain, self.spacing, layers, self.g)
             self.buffers.seed(state, self.bed_field, state.time)
         seeded_depth = state.depth.copy()
-        self.smoothing_length = np.full(state.n, self.params.smoothing * self.spacing)
-        self.nominal = state.volume.copy()
-        state.bed = self.bed_field(state.position)
+        state.declare("smoothing_length", np.full(state.n, self.params.smoothing * self.spacing))
+        state.declare("nominal", state.volume.copy())   # the volume l follows (the masses may be fitted)
+        state.bed[:] = self.bed_field(state.position)
         if self.params.initial_mass == "fit":
             self._fit_masses(state)
         self.update_depth(state)
@@ -102,7 +108,7 @@ class SPHSolver:
         """Summed over seeded depth, at the particles a full support away from every edge (median)."""
         if self.params.initial_mass == "fit":
             return 1.0
-        reach = self.support * float(np.max(self.smoothing_length))
+        reach = self.support * float(np.max(state.arrays["smoothing_length"]))
         if self.dim == 1:
             a, b = self.domain.vertices[0, 0], self.domain.vertices[1, 0]
             x = state.position[:, 0]
@@ -125,11 +131,8 @@ class SPHSolver:
         masses. Should the solve give a non-positive mass, multiplicative corrections
         (which keep masses positive, but converge slowly) are used instead.
         """
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.linalg import spsolve
-
         target = state.depth.copy()
-        self.smoothing_length = self.params.smoothing * (self.nominal / target) ** (1.0 / self.dim)
+        state.arrays["smoothing_length"][:] = self.params.smoothing * (state.arrays["nominal"] / target) ** (1.0 / self.dim)
         work = self._neighbourhood(state, state.velocity)
         rows, cols, vals = pairs.kernel_matrix(work.pos, work.smoothing, work.source, work.is_real,
                                                work.offsets, work.nbr, *self._kernel_args())
@@ -151,7 +154,7 @@ class SPHSolver:
 
     def _with_ghosts(self, state, velocity, reach):
         """Positions, velocities and source index of the real particles followed by their ghosts."""
-        gpos, gvel, gsrc = self.domain.mirror_particles(state.position, velocity, reach)
+        gpos, gvel, gsrc = walls.mirror_particles(self.domain, state.position, velocity, reach)
         self.n_ghosts = len(gsrc)
         source = np.concatenate([np.arange(state.n), gsrc])
         if len(gsrc) == 0:
@@ -171,7 +174,8 @@ class SPHSolver:
 
     def _neighbourhood(self, state, velocity) -> _Work:
         margin = _GROWTH if self.variable else 1.0
-        l_search = margin * self.smoothing_length
+        smoothing_length = state.arrays["smoothing_length"]
+        l_search = margin * smoothing_length
         reach = self._ghost_reach(state, l_search)
         self._reach = reach
         pos, vel, source = self._with_ghosts(state, velocity, reach)
@@ -185,7 +189,8 @@ class SPHSolver:
         offsets, nbr = neighbour_list(spos, radius, is_real, spos, radius, grid.cell_start, grid.ncx,
                                       grid.ncy, grid.xmin, grid.ymin, grid.cell_size)
         return _Work(order, src, is_real, spos, np.ascontiguousarray(vel[order]), state.volume[src],
-                     self.nominal[src], state.bed[src], self.smoothing_length[src], l_search[src], offsets, nbr)
+                     state.arrays["nominal"][src], state.bed[src], smoothing_length[src], l_search[src], offsets,
+                     nbr)
 
     def _density(self, state, work: _Work) -> int:
         """Summation depth of the real particles, then copied to their ghosts."""
@@ -197,7 +202,8 @@ class SPHSolver:
                                depth, omega)
         owner = work.source[work.is_real]
         state.depth[owner] = depth[work.is_real]
-        self.smoothing_length[owner] = work.smoothing[work.is_real]
+        smoothing_length, nominal = state.arrays["smoothing_length"], state.arrays["nominal"]
+        smoothing_length[owner] = work.smoothing[work.is_real]
         omega_real = np.empty(state.n)
         omega_real[owner] = omega[work.is_real]
         if self.buffers is not None:   # buffer particles carry their edge's boundary depth
@@ -207,12 +213,12 @@ class SPHSolver:
             idx, prescribed = self.buffers.prescribed_depth(state)
             state.depth[idx] = prescribed
             if self.variable:
-                self.smoothing_length[idx] = self.params.smoothing * (self.nominal[idx] / prescribed) ** (1.0 / self.dim)
+                smoothing_length[idx] = self.params.smoothing * (nominal[idx] / prescribed) ** (1.0 / self.dim)
             # the grad-h factor of a lattice in the same state: the fluid's typical one
             omega_real[idx] = float(np.median(omega_real[state.fluid])) if self.variable else 1.0
         # ghosts carry the depth, smoothing length and grad-h factor of their source
         work.depth = state.depth[work.source]
-        work.smoothing = self.smoothing_length[work.source]
+        work.smoothing = smoothing_length[work.source]
         work.omega = omega_real[work.source]
         return capped
 
@@ -234,7 +240,7 @@ class SPHSolver:
         Updates state.depth and state.bed; returns the (N, 2) accelerations.
         """
         velocity = state.velocity if velocity is None else velocity
-        state.bed = self.bed_field(state.position)
+        state.bed[:] = self.bed_field(state.position)
         if self.buffers is not None:
             self.buffers.update_states(state, state.time)
         work = self.update_depth(state, velocity)
@@ -275,7 +281,7 @@ class SPHSolver:
     def stable_dt(self, state, cfl: float) -> float:
         """dt = CFL min_i l_i / max_i (c_i + |u_i|): the CFL on the smoothing length (SPEC §4)."""
         signal = np.sqrt(self.g * state.depth) + np.linalg.norm(state.velocity, axis=1)
-        return cfl * float(np.min(self.smoothing_length)) / float(np.max(signal))
+        return cfl * float(np.min(state.arrays["smoothing_length"])) / float(np.max(signal))
 
     def constrain(self, state, velocity) -> int:
         """Reflect back any particle that crossed a wall (a safety net behind the ghosts).
@@ -298,14 +304,13 @@ class SPHSolver:
         """Particles in and out through the open edges (the time loop calls this after each step)."""
         if self.buffers is None:
             return False
-        changed = self.buffers.exchange(state, self.bed_field, state.time)
-        if changed is None:
+        added = self.buffers.exchange(state, self.bed_field, state.time)
+        if added is None:
             return False
-        keep, added = changed
-        new = slice(len(state.volume) - added, None)
-        self.nominal = np.concatenate([self.nominal[keep], state.volume[new]])
-        self.smoothing_length = np.concatenate([self.smoothing_length[keep], self.params.smoothing * (
-            state.volume[new] / state.depth[new]) ** (1.0 / self.dim)])
+        new = slice(state.n - added, None)
+        state.arrays["nominal"][new] = state.volume[new]
+        state.arrays["smoothing_length"][new] = self.params.smoothing * (
+            state.volume[new] / state.depth[new]) ** (1.0 / self.dim)
         return True
 
     def open_flow(self) -> dict | None:
@@ -327,6 +332,14 @@ class SPHSolver:
         pairs.sample_depth(points, pos, work.mass[order], work.depth[order], work.smoothing[order],
                            offsets, nbr, *self._kernel_args(), out)
         return out
+
+    def settings(self) -> dict:
+        return {**super().settings(), "momentum": self.momentum}   # "auto" resolved
+
+    def describe(self) -> str:
+        p = self.params
+        return (f"{p.kernel}, l = {p.smoothing:g} x spacing ({p.smoothing_length}), {p.viscosity} viscosity "
+                f"(alpha {p.alpha:g}), correction {p.correction}, momentum {self.momentum}")
 
     def diagnostics(self) -> dict:
         return {"momentum_form": self.momentum, "ghost_particles": int(self.n_ghosts),

@@ -1,4 +1,4 @@
-"""Open edges for the Natural Volume Method: rows of buffer nodes that carry the boundary state.
+"""NVM's open edges: rows of buffer nodes that carry the boundary state.
 
 The nodes next to an open edge form a buffer: their velocity is the edge's normal velocity
 and their depth its boundary depth (characteristic theory, `boundaries.py`), and the water
@@ -24,9 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..boundaries import OpenEdges
-from ..case import CaseError
 from ..geometry import Domain
-from .masscells import INTERIOR, MassCells, _vertex_kinds
+from ..state import BUFFER_IN
+from .masscells import INTERIOR, MassCells
+from .walls import boundary_codes, node_kinds
 
 STRIP_DEPTH = 4.0       # spacings of room beyond each open edge (nodes, cells and their Voronoi cells)
 OUTFLOW_ROWS = 2        # buffer rows beyond an outflow edge at t = 0; their cells reach 2 spacings out
@@ -44,23 +45,28 @@ class Exchange:
     new_rows: list
 
 
+def layout_problem(domain: Domain) -> str | None:
+    """Why NVM's buffer rows cannot be laid along the domain's open edges, or None when they can
+    (the input layer reports it under domain.boundaries)."""
+    m = len(domain.vertices)
+    edges = domain.edges()
+    for spec in domain.open_edges:
+        p0, p1, _ = edges[spec.index]
+        tangent = (p1 - p0) / np.linalg.norm(p1 - p0)
+        for neighbour in ((spec.index - 1) % m, (spec.index + 1) % m):
+            if domain.edge_kinds[neighbour] != "wall":
+                return f"nvm needs walls on both sides of open {spec.name}"
+            q0, q1, _ = edges[neighbour]
+            if abs((q1 - q0) / np.linalg.norm(q1 - q0) @ tangent) > 1e-9:
+                return f"nvm needs the walls next to open {spec.name} at right angles to it"
+        if min(abs(tangent[0]), abs(tangent[1])) > 1e-9:
+            return f"nvm needs open edges along x or y (the lattice's rows), {spec.name} is slanted"
+    return None
+
+
 class NodeBuffers(OpenEdges):
     def __init__(self, domain: Domain, spacing: float, g: float):
         super().__init__(domain, spacing, g)
-        m = len(domain.vertices)
-        for frame in self.frames:
-            k, name = frame.spec.index, frame.spec.name
-            for neighbour in ((k - 1) % m, (k + 1) % m):
-                if domain.edge_kinds[neighbour] != "wall":
-                    raise CaseError(f"domain.boundaries: nvm needs walls on both sides of open {name}")
-                p0, p1, _ = domain.edges()[neighbour]
-                direction = (p1 - p0) / np.linalg.norm(p1 - p0)
-                if abs(direction @ frame.tangent) > 1e-9:
-                    raise CaseError(f"domain.boundaries: nvm needs the walls next to open {name} at right "
-                                    "angles to it")
-            if min(abs(frame.tangent[0]), abs(frame.tangent[1])) > 1e-9:
-                raise CaseError(f"domain.boundaries: nvm needs open edges along x or y (the lattice's rows), "
-                                f"{name} is slanted")
         self.physical = domain
         self.extended = _with_strips(domain, {f.spec.index: STRIP_DEPTH * spacing for f in self.frames})
         # the water at t = 0: the domain and the outflow buffers' rows
@@ -184,13 +190,37 @@ class NodeBuffers(OpenEdges):
         position = frame.origin + offsets[:, None] * frame.tangent + 0.5 * piston * frame.normal
         return position, foot, foot_kind, polygons, np.arange(len(polygons))
 
+    def apply(self, change: Exchange, state, mass: MassCells, domain: Domain, bed) -> tuple[MassCells, bool]:
+        """Carry out an exchange on the nodes (state, with their per-node arrays) and their mass cells:
+        buffer frames and boundary codes updated, nodes dropped, new inflow rows appended with cells.
+        Returns the mass cells and whether the set of nodes changed (the geometry must be rebuilt)."""
+        frame_of = state.arrays["frame_of"]
+        frame_of[:] = change.frame_of
+        kinds = [frame.spec.kind for frame in self.frames]
+        state.boundary[:] = boundary_codes(state.arrays["node_kind"], frame_of, kinds)
+        if np.all(change.keep) and not change.new_rows:   # nodes only changed sides: same cells
+            return mass, False
+        if not np.all(change.keep):
+            mass = mass.restrict(change.keep, domain.vertices)
+            state.take(change.keep)
+        for k, piston in change.new_rows:
+            frame = self.frames[k]
+            pos, vertices, vertex_kind, polygons, owners = self.inflow_row(k, piston, mass)
+            mass = mass.extended(vertices, vertex_kind, polygons, state.n + owners, domain.vertices)
+            n_new = len(pos)
+            ids = self.next_id + np.arange(n_new)
+            self.next_id += n_new
+            extra = {"node_kind": node_kinds(pos, domain, self.spacing), "frame_of": np.full(n_new, k),
+                     "corner_position": pos, "reference_spacing": np.full(n_new, self.spacing)}
+            if "column_of" in state.arrays:   # a 1D case's channel: the new row is a cross-section of its own
+                extra["column_of"] = np.full(n_new, state.arrays["column_of"].max() + 1)
+            state.append(pos, np.tile(frame.normal_velocity * frame.normal, (n_new, 1)), np.zeros(n_new),
+                         np.full(n_new, frame.depth), bed(pos), ids, np.full(n_new, BUFFER_IN), **extra)
+        state.boundary[:] = boundary_codes(state.arrays["node_kind"], state.arrays["frame_of"], kinds)
+        return mass, True
+
     def report(self) -> dict:
         return {**super().report(), "rows_in": self.rows_in, "nodes_dropped": self.nodes_dropped}
-
-
-def node_kinds(position: np.ndarray, domain: Domain, spacing: float) -> np.ndarray:
-    """Wall edge (>= 0), corner (-2) or interior (-1) of each node, against `domain`."""
-    return _vertex_kinds(position, domain.vertices, 1e-9 * spacing)
 
 
 def _with_strips(domain: Domain, depth: dict) -> Domain:

@@ -1,0 +1,67 @@
+"""The Python API, the layer the command line calls.
+
+    import shallowsim
+    case = shallowsim.load_case("dambreak_1d_sph", overrides={"particles.count": 500})
+    result = shallowsim.run(case)                 # in memory: nothing is written
+    result.summary.errors["E1_axis"], result.state.depth
+    shallowsim.run(case, out="runs/dambreak")     # the VTU/XDMF series and summary.json
+
+Bad input raises `shallowsim.CaseError` (one line naming the key); a run that fails
+numerically returns a summary whose status is "failed", with the message saying where and when.
+"""
+from __future__ import annotations
+
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+
+from . import simulation
+from .case import Case, load_case
+from .simulation import Prepared, first_dt
+from .state import ParticleState
+from .summary import RunSummary
+
+__all__ = ["load_case", "prepare", "run", "first_dt", "Prepared", "RunResult", "numba_threads"]
+
+
+@dataclass
+class RunResult:
+    summary: RunSummary
+    state: ParticleState          # the particles at the end (position, depth, velocity, volume...)
+    case: Case
+    out: Path | None = None       # where the outputs were written, None for a run in memory
+
+
+@contextmanager
+def numba_threads(threads: int | None):
+    """Run the block with `threads` numba threads (all of them when None), then restore the count."""
+    if not threads:
+        yield
+        return
+    previous = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
+
+
+def prepare(case: Case | str | Path) -> Prepared:
+    """The case seeded and its method initialised, ready to run (`shallowsim check` shows this)."""
+    return simulation.prepare(case if isinstance(case, Case) else load_case(case))
+
+
+def run(case: Case | Prepared | str | Path, out: str | Path | None = None, *, threads: int | None = None,
+        on_progress=None) -> RunResult:
+    """Run a case (a Case, a prepared one, a file or a bundled case's name) to its end time. With
+    `out`, the time series and summary.json go to that folder (created); with `out=None` the run
+    stays in memory. `on_progress(t, end, step, dt)` is called after every step."""
+    out_dir = Path(out) if out is not None else None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    with numba_threads(threads):
+        prepared = case if isinstance(case, Prepared) else prepare(case)
+        summary = simulation.run(prepared, out_dir, on_progress=on_progress)
+    return RunResult(summary, prepared.state, prepared.case, out_dir)
