@@ -17,7 +17,11 @@ L1 = sum w |e|, L2 = sqrt(sum w e^2), Linf = max |e| (metres), with sum w = 1:
 * radial: 8 rays from the column's centre to 0.95 of the nearest wall against the 1D radial
   solution, with E1 = sum int |h - h_ref| dr / sum int |h_ref - h_outside| dr and the rays'
   spread (largest L1 deviation of one ray from their mean, normalised as E1);
-* bump: the axis against the steady solution, with E1 = int |h - h_ref| / int h_ref.
+* bump: the axis against the steady solution, with E1 = int |h - h_ref| / int h_ref;
+* thacker (a moving shoreline, SPEC §6): at every output time, on a 200 x 200 grid over the domain,
+  the depth L1 relative to the water, sum |h - h_ref| / sum h_ref (also E1); the particles' velocity
+  error sum V |u - u_ref| / (sum V eta omega); the distance of the water's centroid sum V x / sum V
+  from the exact one. The summary keeps the worst of the output times and every one in `history`.
 """
 from __future__ import annotations
 
@@ -77,12 +81,29 @@ def observed_order(spacings, errors) -> float:
     return float(np.polyfit(np.log(np.asarray(spacings)), np.log(np.asarray(errors)), 1)[0])
 
 
+TIME_RESOLVED = ("thacker",)   # references measured at every output time, not only at the end
+
+
+def tracks_history(case) -> bool:
+    return case.reference is not None and case.reference.kind in TIME_RESOLVED
+
+
+def worst_of(history: list[dict]) -> dict:
+    """The largest value of each figure over the output times, with the whole history."""
+    keys = [k for k, v in history[0].items() if isinstance(v, float) and k != "time"]
+    out = {k: max(h[k] for h in history) for k in keys}
+    return {"reference": history[0].get("reference"), **out, "history": history}
+
+
 def reference_errors(case, solver, state) -> dict:
     """The error figures of a finished run against the case's reference (empty when it has none)."""
     ref = case.reference
     if ref is None:
         return {}
     t = state.time
+    if ref.kind == "thacker":
+        return {"reference": "thacker", "time": float(t), **thacker_errors(lambda pts: solver.sample_depth(state, pts),
+                                                                       state, case, t)}
     if ref.kind == "lake_at_rest":
         level = ref.params["level"]
         out = {"reference": "lake_at_rest", "max_speed": float(np.max(state.speed)),
@@ -116,6 +137,26 @@ def reference_errors(case, solver, state) -> dict:
     out["TV_axis"] = float(np.sum(np.abs(np.diff(h))))
     out["TV_reference"] = float(np.sum(np.abs(np.diff(exact))))
     return out
+
+
+def thacker_errors(sample: Sampler, state, case, t: float, n: int = 200) -> dict:
+    """Depth, velocity and centroid errors against Thacker's planar solution at time t."""
+    p = case.reference.params
+    lo, hi = case.domain.bounds
+    xs = lo[0] + (np.arange(n) + 0.5) * (hi[0] - lo[0]) / n
+    ys = lo[1] + (np.arange(n) + 0.5) * (hi[1] - lo[1]) / n
+    grid = np.column_stack([np.repeat(xs, n), np.tile(ys, n)])
+    exact = reference.thacker_planar(grid, t, p["center"], p["h0"], p["a"], p["eta"], case.g)
+    h = sample(grid)
+    water = state.fluid & (state.volume > 0)
+    volume = state.volume[water]
+    speed_scale = p["eta"] * exact.omega
+    velocity_error = np.linalg.norm(state.velocity[water] - exact.velocity[None, :], axis=1)
+    centroid = volume @ state.position[water] / np.sum(volume)
+    return {"E1": float(np.sum(np.abs(h - exact.depth)) / np.sum(exact.depth)),
+            "velocity_error": float(volume @ velocity_error / (np.sum(volume) * speed_scale)),
+            "centroid_error": float(np.linalg.norm(centroid - exact.centre)),
+            **norms(h - exact.depth)}
 
 
 # --------------------------------------------------------------------------- norms and reference fields
@@ -218,4 +259,7 @@ def reference_depth(case, t: float, points) -> np.ndarray | None:
         return np.interp(r, sol.r, sol.depth)
     if ref.kind == "bump":
         return reference.bump_steady(points[:, 0], bump_params(case), case.g).depth
+    if ref.kind == "thacker":
+        p = ref.params
+        return reference.thacker_planar(points, t, p["center"], p["h0"], p["a"], p["eta"], case.g).depth
     return None

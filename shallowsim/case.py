@@ -281,12 +281,29 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
             fail(path, f"must be >= 0, got {v:g}")
         return fields.Constant(v)
     d = mapping(value, path)
-    types = ["constant", "dam_break", "column", "regions"] if not allow_raster else \
-        ["constant", "profile", "bump", "raster"]
+    types = ["constant", "dam_break", "column", "regions", "plane"] if not allow_raster else \
+        ["constant", "profile", "bump", "paraboloid", "raster"]
     ftype = choice(d, "type", path, types, required=True)
     if ftype == "constant":
         check_keys(d, path, ("type", "value"))
         return fields.Constant(level(d, "value"))
+    if ftype == "paraboloid":   # z = -depth (1 - r^2 / radius^2) about center (Thacker's basin)
+        check_keys(d, path, ("type", "center", "depth", "radius"))
+        if "center" not in d:
+            fail(f"{path}.center", "is required ([x, y], or x in 1D)")
+        c = d["center"]
+        center = vector(c if isinstance(c, list) else [c], f"{path}.center")
+        if center.size not in (1, 2):
+            fail(f"{path}.center", "must be a number (x) or [x, y]")
+        return fields.Paraboloid(center, number(d, "depth", path, required=True, exclusive_minimum=0),
+                                 number(d, "radius", path, required=True, exclusive_minimum=0))
+    if ftype == "plane":        # value at point + gradient . (p - point)
+        check_keys(d, path, ("type", "point", "value", "gradient"))
+        for key in ("point", "gradient"):
+            if key not in d:
+                fail(f"{path}.{key}", "is required ([x, y])")
+        return fields.Plane(vector(d["point"], f"{path}.point", 2), number(d, "value", path, required=True),
+                            vector(d["gradient"], f"{path}.gradient", 2))
     if ftype == "profile":
         check_keys(d, path, ("type", "points"))
         if "points" not in d:
@@ -389,7 +406,7 @@ def _parse_initial(d: dict, dim: int, base_dir) -> fields.InitialState:
     return fields.InitialState(depth, surface, velocity)
 
 
-def _parse_reference(d: dict, initial: fields.InitialState, dim: int) -> ReferenceSpec | None:
+def _parse_reference(d: dict, initial: fields.InitialState, dim: int, bed: fields.Field) -> ReferenceSpec | None:
     if "reference" not in d or d["reference"] is None:
         return None
     r = d["reference"]
@@ -397,7 +414,8 @@ def _parse_reference(d: dict, initial: fields.InitialState, dim: int) -> Referen
         r = {"type": r}
     r = mapping(r, "reference")
     check_keys(r, "reference", ("type", "axis_y", "position", "upstream", "downstream", "level",
-                                 "center", "radius", "inside", "outside", "r_max", "cells", "discharge", "flow"))
+                                 "center", "radius", "inside", "outside", "r_max", "cells", "discharge", "flow",
+                               "h0", "a", "eta"))
     kind = choice(r, "type", "reference", REFERENCE_KINDS, required=True)
     params: dict[str, Any] = {}
     if kind in ("stoker", "ritter"):
@@ -426,10 +444,31 @@ def _parse_reference(d: dict, initial: fields.InitialState, dim: int) -> Referen
         params.update(_parse_radial_reference(r, initial, dim))
     if kind == "bump":
         params.update(_parse_bump_reference(r))
+    if kind == "thacker":
+        params.update(_parse_thacker_reference(r, initial, dim, bed))
     return ReferenceSpec(kind, params)
 
 
-REFERENCE_KINDS = ("stoker", "ritter", "lake_at_rest", "radial", "bump")
+REFERENCE_KINDS = ("stoker", "ritter", "lake_at_rest", "radial", "bump", "thacker")
+
+
+def _parse_thacker_reference(r: dict, initial: fields.InitialState, dim: int, bed: fields.Field) -> dict:
+    """Thacker's planar surface in a paraboloid (SPEC §6): the basin from the bed (type paraboloid),
+    the amplitude eta from the initial plane free surface (its x slope is 2 eta h0 / a^2), unless given."""
+    if dim != 2:
+        fail("reference", "thacker is the 2D planar surface in a paraboloid: it needs a 2D domain")
+    basin = bed if isinstance(bed, fields.Paraboloid) else None
+    if basin is None and not all(k in r for k in ("center", "h0", "a")):
+        fail("reference", "thacker needs a bed of type paraboloid (or center/h0/a here)")
+    center = vector(r["center"], "reference.center", 2) if "center" in r else np.asarray(basin.center, dtype=float)
+    if center.size != 2:
+        fail("reference.center", "thacker needs the basin's [x, y] centre")
+    h0 = number(r, "h0", "reference", getattr(basin, "depth", None), exclusive_minimum=0, required=True)
+    a = number(r, "a", "reference", getattr(basin, "radius", None), exclusive_minimum=0, required=True)
+    plane = initial.free_surface if isinstance(initial.free_surface, fields.Plane) else None
+    eta_default = float(plane.gradient[0]) * a * a / (2.0 * h0) if plane is not None else None
+    eta = number(r, "eta", "reference", eta_default, exclusive_minimum=0, required=True)
+    return {"center": [float(v) for v in center], "h0": h0, "a": a, "eta": eta}
 
 
 def _parse_radial_reference(r: dict, initial: fields.InitialState, dim: int) -> dict:
@@ -494,7 +533,7 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     options = {m: method_spec(m).parse(data.get(m), m) for m in methods}
     if "output" in data and data["output"] is not None:
         check_keys(mapping(data["output"], "output"), "output", ())
-    reference = _parse_reference(data, initial, domain.dim)
+    reference = _parse_reference(data, initial, domain.dim, bed)
     case = Case(name, description, method, time, domain, particles, bed, initial, g, manning, reference,
                 options, source_path, data)
     spec.adjust_case(case)

@@ -152,7 +152,8 @@ def _print_summary(s, out: Path) -> None:
              f"water volume: {s.initial_volume:.10g} -> {s.final_volume:.10g} "
              f"(relative change {s.volume_relative_change:.2e})"]
     for key, val in s.errors.items():
-        lines.append(f"{key}: {val:.5g}" if isinstance(val, float) else f"{key}: {val}")
+        if isinstance(val, (float, int, str)):   # the per-output history stays in summary.json
+            lines.append(f"{key}: {val:.5g}" if isinstance(val, float) else f"{key}: {val}")
     lines.append(f"outputs: {out / (s.case + '.pvd')}, {out / (s.case + '.xdmf')}, {out / 'summary.json'}")
     click.echo("\n".join(lines), err=True)
 

@@ -65,6 +65,31 @@ class Bump(Field):
         return np.where(d < self.half_width, self.height * (1.0 - (d / self.half_width) ** 2), 0.0)
 
 
+@dataclass
+class Paraboloid(Field):
+    """The basin z = -depth (1 - r^2 / radius^2), r from `center` (Thacker's, SPEC §6); in 1D r = |x - cx|."""
+    center: np.ndarray
+    depth: float
+    radius: float
+
+    def __call__(self, points):
+        c = np.atleast_1d(np.asarray(self.center, dtype=float))
+        r2 = (points[:, 0] - c[0]) ** 2 + ((points[:, 1] - c[1]) ** 2 if c.size > 1 else 0.0)
+        return -self.depth * (1.0 - r2 / (self.radius * self.radius))
+
+
+@dataclass
+class Plane(Field):
+    """A linear field: `value` at `point`, changing by `gradient` (per metre in x and y)."""
+    point: np.ndarray
+    value: float
+    gradient: np.ndarray
+
+    def __call__(self, points):
+        return self.value + (points[:, :2] - np.asarray(self.point, dtype=float)[None, :]) @ np.asarray(self.gradient,
+                                                                                                        dtype=float)
+
+
 class Raster(Field):
     """Gridded values with bilinear interpolation (values beyond the grid are clamped to its edge)."""
 
@@ -189,6 +214,6 @@ class InitialState:
     velocity: np.ndarray
 
     def depth_at(self, points: np.ndarray, bed: Field) -> np.ndarray:
-        if self.depth is not None:
-            return self.depth(points)
+        if self.depth is not None:   # clipped: a plane may fall below zero where the water ends
+            return np.maximum(self.depth(points), 0.0)
         return np.maximum(self.free_surface(points) - bed(points), 0.0)

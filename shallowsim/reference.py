@@ -92,6 +92,30 @@ def lake_at_rest(points, bed, level: float):
     return np.maximum(level - z, 0.0), np.zeros((len(points), 2))
 
 
+@dataclass(frozen=True)
+class ThackerSolution:
+    depth: np.ndarray           # (M,) at the points asked for, 0 on dry land
+    free_surface: np.ndarray    # (M,) the planar surface w (below the bed on dry land)
+    velocity: np.ndarray        # (2,) the same everywhere in the water
+    centre: np.ndarray          # (2,) the centre of the wet disc, which is the water's centroid
+    omega: float
+
+
+def thacker_planar(points, t: float, center, h0: float, a: float, eta: float, g: float = 9.81) -> ThackerSolution:
+    """Thacker's planar surface oscillating in the basin z = -h0 (1 - r^2 / a^2) (SPEC §6, SWASHES 2D):
+    w = eta h0 / a^2 (2 x' cos wt + 2 y' sin wt - eta), u = -eta w sin wt, v = eta w cos wt,
+    w = sqrt(2 g h0) / a; the water is the disc of radius a about the centre + eta (cos wt, sin wt)."""
+    points = np.asarray(points, dtype=float)
+    c = np.asarray(center, dtype=float)
+    omega = math.sqrt(2.0 * g * h0) / a
+    rel = points[:, :2] - c[None, :]
+    w = eta * h0 / (a * a) * (2 * rel[:, 0] * math.cos(omega * t) + 2 * rel[:, 1] * math.sin(omega * t) - eta)
+    z = -h0 * (1.0 - np.sum(rel * rel, axis=1) / (a * a))
+    velocity = eta * omega * np.array([-math.sin(omega * t), math.cos(omega * t)])
+    centre = c + eta * np.array([math.cos(omega * t), math.sin(omega * t)])
+    return ThackerSolution(np.maximum(w - z, 0.0), w, velocity, centre, omega)
+
+
 def normal_depth(q: float, n: float, slope: float) -> float:
     """Manning's normal depth of a wide channel: uniform flow of unit discharge q (m²/s) down a bed of
     slope S0 with Manning n, where friction balances gravity, g S0 = g n² u² / h^(4/3) with u = q / h:

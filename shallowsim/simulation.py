@@ -11,7 +11,7 @@ import numba
 import numpy as np
 
 from . import __version__
-from .analysis import reference_errors
+from .analysis import reference_errors, tracks_history, worst_of
 from .case import Case
 from .integrate import LoopResult, run_loop
 from .method import Method, method_spec
@@ -95,11 +95,19 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None) -> Ru
                             if flow is not None else None),
             diagnostics=method.diagnostics())
 
+    history = []   # errors at every output time, for the references that are measured so
+
+    def on_output(s: ParticleState) -> None:
+        if outputs is not None:
+            outputs(s)
+        if tracks_history(case):
+            history.append(reference_errors(case, method, s))
+
     if summary_path is not None:
         write_json(summary_path, summary(None, "running").to_dict())
     try:
-        result = run_loop(state, method, case.time, g=case.g, manning=case.manning,
-                          on_output=outputs if outputs is not None else (lambda s: None), on_progress=on_progress)
+        result = run_loop(state, method, case.time, g=case.g, manning=case.manning, on_output=on_output,
+                          on_progress=on_progress)
     except OSError as err:  # disk full, folder removed...: keep what was written and say why
         result = LoopResult("failed", f"cannot write outputs in {out_dir}: {err.strerror or err}",
                             state.step, 0.0)
@@ -108,7 +116,7 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None) -> Ru
     message = "" if result.status == "completed" else result.message
     record = summary(result, result.status, message)
     if result.status == "completed":
-        record.errors = reference_errors(case, method, state)
+        record.errors = worst_of(history) if history else reference_errors(case, method, state)
     if summary_path is not None:
         write_json(summary_path, record.to_dict())
     return record

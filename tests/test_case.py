@@ -88,7 +88,7 @@ BUNDLED = {"cylindrical_sph", "dambreak_1d_sph", "dambreak_channel_sph", "stagna
            "dambreak_channel", "channel_converging", "channel_diverging", "channel_contraction_slight",
            "channel_contraction_sudden", "cylindrical", "cylindrical_square",
            "dambreak_dry_1d_sph", "dambreak_dry_channel_sph", "beach_runup_sph",
-           "bump_subcritical", "bump_transcritical", "bump_shock"}
+           "bump_subcritical", "bump_transcritical", "bump_shock", "thacker_planar"}
 
 
 def test_all_bundled_cases_parse(cases_dir):
@@ -641,3 +641,28 @@ def test_method_override(case_file):
     with pytest.raises(CaseError, match=r"^time\.cfl: NVM is stable for CFL <= 0\.5"):
         load_case(case_file, two_d + ["time.cfl=0.8"], "nvm")
     assert load_case(case_file, two_d + ["time.cfl=0.8", "nvm.cfl_limit=1.0"], "nvm").warnings
+
+
+# --------------------------------------------------------------------------- Thacker's basin and plane
+@pytest.mark.parametrize("changes, key, fragment", [
+    ({"bed": {"type": "paraboloid", "center": [50, 50], "depth": -1, "radius": 10}}, "bed.depth", "must be > 0"),
+    ({"bed": {"type": "paraboloid", "depth": 1, "radius": 10}}, "bed.center", "is required"),
+    ({"bed": {"type": "paraboloid", "center": [50, 50], "depth": 1, "radius": 10, "heigth": 2}},
+     "bed.heigth", "unknown key"),
+    ({"initial.free_surface": {"type": "plane", "point": [0, 0], "value": 1.0}}, "initial.free_surface.gradient",
+     "is required"),
+    ({"reference": "thacker"}, "reference", "needs a bed of type paraboloid"),
+])
+def test_basin_plane_and_thacker_inputs(changes, key, fragment):
+    data = column_2d(**changes)
+    data["initial"].pop("depth", None) if "initial.free_surface" in changes else None
+    expect_error(data, key, fragment)
+
+
+def test_thacker_reference_reads_the_basin_and_the_plane():
+    case = load_case("thacker_planar")
+    assert case.reference.kind == "thacker"
+    assert case.reference.params == {"center": [2.0, 2.0], "h0": 0.1, "a": 1.0, "eta": pytest.approx(0.5)}
+    pts = np.array([[2.0, 2.0], [3.0, 2.0], [2.5, 2.0]])
+    assert case.bed(pts) == pytest.approx([-0.1, 0.0, -0.075])
+    assert case.initial.depth_at(pts, case.bed) == pytest.approx([0.075, 0.075, 0.1])
