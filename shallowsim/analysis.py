@@ -16,7 +16,9 @@ L1 = sum w |e|, L2 = sqrt(sum w e^2), Linf = max |e| (metres), with sum w = 1:
 * lake_at_rest: the free surface against the level at the particles (weights: particle areas);
 * radial: 8 rays from the column's centre to 0.95 of the nearest wall against the 1D radial
   solution, with E1 = sum int |h - h_ref| dr / sum int |h_ref - h_outside| dr and the rays'
-  spread (largest L1 deviation of one ray from their mean, normalised as E1);
+  spread (largest L1 deviation of one ray from their mean, normalised as E1); and the Eulerian
+  peer's measure (SPEC §7), `perturbation_L1`: the rays at 0 and 45 degrees, r in [0, 45 m] (at most
+  0.95 of the wall distance), sum |h - h_ref| / sum |h_ref - h_outside|, the larger of the two;
 * bump: the axis against the steady solution, with E1 = int |h - h_ref| / int h_ref;
 * thacker (a moving shoreline, SPEC §6): at every output time, on a 200 x 200 grid over the domain,
   the depth L1 relative to the water, sum |h - h_ref| / sum h_ref (also E1); the particles' velocity
@@ -230,7 +232,20 @@ def radial_errors(sample: Sampler, case, t: float, rays: int = 8, n: int = 801) 
     w = trapezoid_weights(r)
     return {"E1": float(sum(np.trapezoid(np.abs(h - ref), r) for h in profiles) / scale),
             "ray_spread": float(rays * max(np.trapezoid(np.abs(h - mean), r) for h in profiles) / scale),
+            "perturbation_L1": perturbation_l1(sample, case, sol, center, r[-1]),
             **norms((profiles - ref[None, :]).ravel(), np.tile(w, rays))}
+
+
+def perturbation_l1(sample: Sampler, case, sol, center: np.ndarray, r_limit: float, n: int = 600) -> float:
+    """The peer's cylinder measure: rays at 0 and 45 degrees to 45 m, sum |h - h_ref| / sum |h_ref - h_out|."""
+    r = np.linspace(0.0, min(45.0, r_limit), n)
+    ref = np.interp(r, sol.r, sol.depth)
+    scale = np.sum(np.abs(ref - case.reference.params["outside"]))
+    out = 0.0
+    for angle in (0.0, 0.25 * math.pi):
+        h = sample(center[None, :] + r[:, None] * np.array([[math.cos(angle), math.sin(angle)]]))
+        out = max(out, float(np.sum(np.abs(h - ref)) / scale))
+    return out
 
 
 def bump_params(case) -> dict:

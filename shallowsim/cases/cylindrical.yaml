@@ -13,3 +13,4 @@ particles:
   center: [0.0, 0.0]
 initial:
   depth: {type: column, center: [0.0, 0.0], radius: 5.0, inside: 1.0, outside: 0.95}
+reference: radial     # the 1D radial finite-volume solution of this column (errors in summary.json)
