@@ -12,13 +12,14 @@ numerically returns a summary whose status is "failed", with the message saying 
 from __future__ import annotations
 
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numba
 
 from . import simulation
 from .case import Case, load_case
+from .probes import Recorder
 from .simulation import Prepared, first_dt
 from .state import ParticleState
 from .summary import RunSummary
@@ -32,6 +33,8 @@ class RunResult:
     state: ParticleState          # the particles at the end (position, depth, velocity, volume...)
     case: Case
     out: Path | None = None       # where the outputs were written, None for a run in memory
+    gauges: list = field(default_factory=list)     # (time, gauge, depth, free_surface, velocity_x, velocity_y)
+    sections: list = field(default_factory=list)   # (time, section, discharge, volume, flux)
 
 
 @contextmanager
@@ -63,5 +66,9 @@ def run(case: Case | Prepared | str | Path, out: str | Path | None = None, *, th
         out_dir.mkdir(parents=True, exist_ok=True)
     with numba_threads(threads):
         prepared = case if isinstance(case, Prepared) else prepare(case)
-        summary = simulation.run(prepared, out_dir, on_progress=on_progress)
-    return RunResult(summary, prepared.state, prepared.case, out_dir)
+        probes = prepared.case.probes
+        recorder = None if probes.empty else Recorder(probes, prepared.case.domain, prepared.case.bed,
+                                                      prepared.method, out_dir)
+        summary = simulation.run(prepared, out_dir, on_progress=on_progress, recorder=recorder)
+    rows = (recorder.gauge_rows, recorder.section_rows) if recorder is not None else ([], [])
+    return RunResult(summary, prepared.state, prepared.case, out_dir, *rows)

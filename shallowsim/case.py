@@ -22,6 +22,7 @@ from .boundaries import OpenEdge
 from .errors import CaseError
 from .geometry import Domain
 from .method import method_names, method_spec
+from .probes import EnvelopeSpec, Gauge, ProbeSpec, Section
 from .reference import BUMP_FLOWS
 from .validation import (apply_overrides, check_keys, choice, fail, kind_of, load_yaml, mapping, number,
                          points, polygon, vector)
@@ -42,6 +43,7 @@ class TimeSpec:
     newmark_gamma: float
     max_steps: int
     output_list: list | None = None
+    gauge_interval: float | None = None   # gauges and sections sampled every step when None
 
     def output_times(self) -> np.ndarray:
         """0, the requested output times and the end time, increasing."""
@@ -86,6 +88,7 @@ class Case:
     source_path: Path | None = None
     raw: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)   # accepted but worth saying (printed by the CLI)
+    probes: ProbeSpec = field(default_factory=ProbeSpec)   # gauges, sections, envelopes
 
     @property
     def dim(self) -> int:
@@ -99,14 +102,14 @@ class Case:
 
 # --------------------------------------------------------------------------- helpers
 _TOP_KEYS = ("name", "description", "method", "time", "domain", "particles", "bed", "initial",
-             "physics", "reference", "output")   # and one section per registered method
+             "physics", "reference", "output", "gauges", "sections", "envelopes")   # and one section per registered method
 
 
 # --------------------------------------------------------------------------- sections
 def _parse_time(d: dict) -> TimeSpec:
     t = mapping(d.get("time"), "time") if "time" in d else fail("time", "is required")
     check_keys(t, "time", ("end", "cfl", "dt", "output_interval", "output_times", "integrator",
-                            "newmark_beta", "newmark_gamma", "max_steps"))
+                            "newmark_beta", "newmark_gamma", "max_steps", "gauge_interval"))
     end = number(t, "end", "time", required=True, exclusive_minimum=0)
     cfl = number(t, "cfl", "time", exclusive_minimum=0, maximum=2.0)
     dt = number(t, "dt", "time", exclusive_minimum=0)
@@ -132,7 +135,7 @@ def _parse_time(d: dict) -> TimeSpec:
     gamma = number(t, "newmark_gamma", "time", 0.5, minimum=0.5, maximum=1.0)
     return TimeSpec(end, cfl, dt, interval, choice(t, "integrator", "time", ("newmark", "euler"), "newmark"),
                     beta, gamma, number(t, "max_steps", "time", 10_000_000, minimum=1, integer=True),
-                    output_list)
+                    output_list, number(t, "gauge_interval", "time", None, exclusive_minimum=0))
 
 
 def _parse_domain(d: dict) -> Domain:
@@ -502,6 +505,89 @@ def _parse_bump_reference(r: dict) -> dict:
             "downstream": number(r, "downstream", "reference", base.get("downstream"), exclusive_minimum=0)}
 
 
+# --------------------------------------------------------------------------- gauges, sections, envelopes
+_PROBE_NAME = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+
+
+def _parse_probes(d: dict, domain: Domain, spacing: float, time: TimeSpec) -> ProbeSpec:
+    gauges = [Gauge(name, _probe_point(item, f"gauges[{k}]", domain), on_axis=domain.dim == 1)
+              for k, (item, name) in enumerate(_named_items(d, "gauges"))]
+    sections = [_section(item, f"sections[{k}]", name, domain)
+                for k, (item, name) in enumerate(_named_items(d, "sections"))]
+    envelope = None
+    if d.get("envelopes") is not None:
+        e = mapping(d["envelopes"], "envelopes")
+        check_keys(e, "envelopes", ("spacing", "arrival_depth"))
+        envelope = EnvelopeSpec(number(e, "spacing", "envelopes", required=True, exclusive_minimum=0),
+                                number(e, "arrival_depth", "envelopes", 0.01, minimum=0))
+        lo, hi = domain.bounds
+        cells = np.prod(np.maximum(np.ceil((hi - lo) / envelope.spacing), 1))
+        if cells > 2e7:
+            fail("envelopes.spacing", f"gives {cells:.3g} grid cells; at most 2e7")
+    return ProbeSpec(gauges, sections, envelope, time.gauge_interval)
+
+
+def _named_items(d: dict, key: str) -> list[tuple[dict, str]]:
+    """The mappings of a list of named probes, their names checked: words, each used once."""
+    value = d.get(key)
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        fail(key, f"must be a list of {{name: ..., ...}}, got {kind_of(value)}")
+    out, seen = [], set()
+    for k, item in enumerate(value):
+        item = mapping(item, f"{key}[{k}]")
+        name = item.get("name")
+        if not isinstance(name, str) or not _PROBE_NAME.fullmatch(name):
+            fail(f"{key}[{k}].name", f"must be a word of letters, digits, '_', '-' or '.', got {kind_of(name)}")
+        if name in seen:
+            fail(f"{key}[{k}].name", f"'{name}' is used twice")
+        seen.add(name)
+        out.append((item, name))
+    return out
+
+
+def _probe_point(item: dict, path: str, domain: Domain) -> np.ndarray:
+    check_keys(item, path, ("name", "point"))
+    if "point" not in item:
+        fail(f"{path}.point", "is required ([x, y]; a number x in 1D)")
+    raw = item["point"]
+    if domain.dim == 1 and not isinstance(raw, list):
+        raw = [raw]
+    point = vector(raw, f"{path}.point")
+    if point.size != 2 and not (domain.dim == 1 and point.size == 1):
+        fail(f"{path}.point", f"must be [x, y]{' (or x in 1D)' if domain.dim == 1 else ''}")
+    point = np.array([point[0], 0.0 if domain.dim == 1 else point[1]])   # 1D: y is ignored
+    if not domain.contains(point[None, :])[0]:
+        fail(f"{path}.point", f"({point[0]:g}, {point[1]:g}) lies outside the domain")
+    return point
+
+
+def _section(item: dict, path: str, name: str, domain: Domain) -> Section:
+    check_keys(item, path, ("name", "line", "x"))
+    if ("line" in item) == ("x" in item):
+        fail(path, "give the section as line: [[x1, y1], [x2, y2]] (or x: a position, in 1D)")
+    if "x" in item:
+        if domain.dim != 1:
+            fail(f"{path}.x", "is for 1D cases; a 2D section is a line: [[x1, y1], [x2, y2]]")
+        x = number(item, "x", path, required=True)
+        lo, hi = domain.bounds
+        if not lo[0] < x < hi[0]:
+            fail(f"{path}.x", f"must lie inside the interval [{lo[0]:g}, {hi[0]:g}], got {x:g}")
+        return Section(name, np.array([x, -1.0]), np.array([x, 1.0]), across=True)
+    ends = points(item["line"], f"{path}.line", 2)
+    if len(ends) != 2:
+        fail(f"{path}.line", f"must be two points [[x1, y1], [x2, y2]], got {len(ends)}")
+    if np.allclose(ends[0], ends[1]):
+        fail(f"{path}.line", "has zero length")
+    if domain.dim == 1:
+        fail(f"{path}.line", "a 1D section is a point: give x: a position")
+    s = np.linspace(0.0, 1.0, 257)
+    if not np.any(domain.contains(ends[0][None, :] + s[:, None] * (ends[1] - ends[0])[None, :])):
+        fail(f"{path}.line", "lies outside the domain")
+    return Section(name, ends[0], ends[1])
+
+
 # --------------------------------------------------------------------------- entry points
 def parse_case(data: dict, source_path: Path | None = None, method_override: str | None = None) -> Case:
     """Validate a case mapping; raise CaseError naming the first problem found."""
@@ -534,8 +620,9 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     if "output" in data and data["output"] is not None:
         check_keys(mapping(data["output"], "output"), "output", ())
     reference = _parse_reference(data, initial, domain.dim, bed)
+    probes = _parse_probes(data, domain, particles.spacing, time)
     case = Case(name, description, method, time, domain, particles, bed, initial, g, manning, reference,
-                options, source_path, data)
+                options, source_path, data, probes=probes)
     spec.adjust_case(case)
     _check_consistency(case)
     spec.check_case(case)

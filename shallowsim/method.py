@@ -22,6 +22,7 @@ import importlib
 import pkgutil
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .errors import CaseError
 from .geometry import Domain
@@ -64,6 +65,10 @@ class Method(abc.ABC):
     @abc.abstractmethod
     def sample_depth(self, state: ParticleState, points: np.ndarray) -> np.ndarray:
         """The depth at arbitrary (M, 2) points by the method's own interpolant (0 on dry land)."""
+
+    def sample_velocity(self, state: ParticleState, points: np.ndarray) -> np.ndarray:
+        """The (M, 2) velocity at arbitrary points (default: the nearest particle's)."""
+        return state.velocity[cKDTree(state.position).query(np.asarray(points, dtype=float))[1]]
 
     def constrain(self, state: ParticleState, velocity: np.ndarray) -> int:
         """After a position update: put particles back inside the domain (walls), in place;

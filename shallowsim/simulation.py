@@ -16,6 +16,7 @@ from .case import Case
 from .integrate import LoopResult, run_loop
 from .method import Method, method_spec
 from .output import SeriesWriter, deferred_interrupt, write_json
+from .probes import Recorder
 from .state import ParticleState
 from .summary import RunSummary
 
@@ -61,10 +62,14 @@ class _Outputs:
         return self.particles.times
 
 
-def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None) -> RunSummary:
+def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None,
+        recorder: Recorder | None = None) -> RunSummary:
     """Run to the end time; with `out_dir`, write the time series and summary.json there (without,
-    nothing is written). Returns the summary."""
+    nothing is written). Returns the summary. The case's gauges, sections and envelopes go to
+    `recorder` (made here when None)."""
     case, state, method = prepared.case, prepared.state, prepared.method
+    if recorder is None and not case.probes.empty:
+        recorder = Recorder(case.probes, case.domain, case.bed, method, Path(out_dir) if out_dir else None)
     initial_volume = state.total_volume
     started = _time.time()
     outputs = _Outputs(Path(out_dir), case, method) if out_dir is not None else None
@@ -90,7 +95,7 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None) -> Ru
             shallowsim_version=__version__,
             started=_time.strftime("%Y-%m-%dT%H:%M:%S", _time.localtime(started)),
             # water through the open edges: the balance must be round-off small
-            open_flow=flow,
+            open_flow=flow, probes=recorder.report() if recorder is not None else {},
             volume_balance=(final_volume - initial_volume - flow["volume_in"] + flow["volume_out"]
                             if flow is not None else None),
             diagnostics=method.diagnostics())
@@ -98,16 +103,28 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None) -> Ru
     history = []   # errors at every output time, for the references that are measured so
 
     def on_output(s: ParticleState) -> None:
+        if recorder is not None:
+            if s.step == 0:
+                recorder.start(s)
+            else:
+                recorder.after_step(s)    # this step's samples belong to this output
+            recorder.at_output(s)
         if outputs is not None:
             outputs(s)
         if tracks_history(case):
             history.append(reference_errors(case, method, s))
 
+    def on_step(t, end, step, dt) -> None:
+        if recorder is not None:
+            recorder.after_step(state)
+        if on_progress is not None:
+            on_progress(t, end, step, dt)
+
     if summary_path is not None:
         write_json(summary_path, summary(None, "running").to_dict())
     try:
         result = run_loop(state, method, case.time, g=case.g, manning=case.manning, on_output=on_output,
-                          on_progress=on_progress)
+                          on_progress=on_step)
     except OSError as err:  # disk full, folder removed...: keep what was written and say why
         result = LoopResult("failed", f"cannot write outputs in {out_dir}: {err.strerror or err}",
                             state.step, 0.0)

@@ -41,6 +41,7 @@ class RunSummary:
     shallowsim_version: str = ""
     started: str = ""
     open_flow: dict | None = None         # volume_in, volume_out, ... through open edges
+    probes: dict = field(default_factory=dict)   # the volume through each section
     volume_balance: float | None = None   # final - initial - in + out: round-off when all is counted
     diagnostics: dict = field(default_factory=dict)
     errors: dict = field(default_factory=dict)   # against the case's reference (analysis.py)
@@ -71,8 +72,9 @@ class RunSummary:
         if flow is not None:   # flat in the file, as the readers of earlier runs expect
             data.update(flow)
             data["volume_balance"] = balance
-        if not data["diagnostics"]:
-            del data["diagnostics"]
+        for key in ("diagnostics", "probes"):
+            if not data[key]:
+                del data[key]
         if not self.completed:   # errors are measured on completed runs only
             del data["errors"]
         return data

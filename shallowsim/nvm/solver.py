@@ -346,39 +346,46 @@ class NVMSolver(Method):
     def sample_depth(self, state, points: np.ndarray) -> np.ndarray:
         """Depth at arbitrary points by natural-neighbour interpolation of the nodal depths (0 outside
         the domain, and on dry land: outside every mass cell)."""
+        return self._sample(state, points, state.depth)
+
+    def sample_velocity(self, state, points: np.ndarray) -> np.ndarray:
+        """Velocity at arbitrary points, interpolated like the depth (0 outside the water)."""
+        return self._sample(state, points, state.velocity)
+
+    def _sample(self, state, points: np.ndarray, values: np.ndarray) -> np.ndarray:
         points = np.ascontiguousarray(points, dtype=float)
+        values2 = values.reshape(state.n, -1)
         _, nearest = cKDTree(state.position).query(points)
         inside = self.physical.contains(points)
-        out = np.zeros(len(points))
+        out = np.zeros((len(points), values2.shape[1]))
         if self.wet_edge:
             owner = self.mass.owner_at(points)
             inside &= owner >= 0
         if not np.any(inside):
-            return out
+            return out.reshape((len(points),) + values.shape[1:])
+        start = self._start_triangles(nearest[inside])
         if not self.fixed_cells:
-            out[inside] = interpolate_fields(self.tri, points[inside], self._start_triangles(nearest[inside]),
-                                             state.depth, self.mode)
-            return out
-        values = interpolate_fields(self.tri, points[inside], self._start_triangles(nearest[inside]),
-                                    state.depth, self.mode, outside_ok=True)
+            out[inside] = interpolate_fields(self.tri, points[inside], start, values2, self.mode)
+            return out.reshape((len(points),) + values.shape[1:])
+        sampled = interpolate_fields(self.tri, points[inside], start, values2, self.mode, outside_ok=True)
         # beyond the nodes' triangulation (at the wet edge, or between an inflow edge and its buffer
-        # row) the depth of the point's own cell, or of the nearest node
-        beyond = ~np.isfinite(values)
+        # row) the value of the point's own cell, or of the nearest node
+        beyond = ~np.all(np.isfinite(sampled), axis=1)
         fallback = (owner if self.wet_edge else nearest)[inside]
         if self.wet_edge:
             # near the nodes' hull (the front) the coordinates degenerate (the sample's Voronoi cell is
             # unbounded); a convex combination stays within the range of the owner and its neighbours
             offsets, nbrs = self.tri.nbr_offsets, self.tri.nbrs
             has = np.diff(offsets) > 0
-            low, high = state.depth.copy(), state.depth.copy()
+            low, high = values2.copy(), values2.copy()
             starts = offsets[:-1][has]
-            low[has] = np.minimum(low[has], np.minimum.reduceat(state.depth[nbrs], starts))
-            high[has] = np.maximum(high[has], np.maximum.reduceat(state.depth[nbrs], starts))
+            low[has] = np.minimum(low[has], np.minimum.reduceat(values2[nbrs], starts))
+            high[has] = np.maximum(high[has], np.maximum.reduceat(values2[nbrs], starts))
             with np.errstate(invalid="ignore"):
-                beyond |= (values < low[fallback]) | (values > high[fallback])
-        values[beyond] = state.depth[fallback[beyond]]
-        out[inside] = values
-        return out
+                beyond |= np.any((sampled < low[fallback]) | (sampled > high[fallback]), axis=1)
+        sampled[beyond] = values2[fallback[beyond]]
+        out[inside] = sampled
+        return out.reshape((len(points),) + values.shape[1:])
 
     def cell_output(self, state):
         """The Voronoi cells (with dry land: the mass cells, which end at the wet edge) as polygons with

@@ -313,6 +313,30 @@ def sample_depth(points, pos, mass, depth, smoothing, offsets, nbr, dim, kind, s
         out[p] = num / den if den > 0 else 0.0
 
 
+@njit(cache=True, parallel=True)
+def sample_values(points, pos, mass, depth, smoothing, values, offsets, nbr, dim, kind, support, shift, norm, out):
+    """Shepard interpolation of per-particle values (N, K) at arbitrary points, weights V_j W(p - x_j, l_j)
+    as in `sample_depth`; zero where no particle reaches."""
+    for p in prange(points.shape[0]):
+        px, py = points[p, 0], points[p, 1]
+        den = 0.0
+        for c in range(values.shape[1]):
+            out[p, c] = 0.0
+        for k in range(offsets[p], offsets[p + 1]):
+            j = nbr[k]
+            dx = px - pos[j, 0]
+            dy = py - pos[j, 1]
+            lj = smoothing[j]
+            f, _ = kernel_q2(kind, (dx * dx + dy * dy) / (lj * lj), dim, support, shift)
+            w = mass[j] / depth[j] * norm * f / ipow(lj, dim)
+            den += w
+            for c in range(values.shape[1]):
+                out[p, c] += w * values[j, c]
+        if den > 0:
+            for c in range(values.shape[1]):
+                out[p, c] /= den
+
+
 @njit(cache=True)
 def kernel_matrix(pos, smoothing, source, is_real, offsets, nbr, dim, kind, support, shift, norm):
     """COO entries of the summation operator h_i = sum_j M_ij m_source(j), ghosts folded onto their sources.

@@ -75,6 +75,7 @@ class SPHSolver(Method):
         # first-moment correction of the difference terms; on a flat bed the conservative form has none
         self.moment_fix = params.moment_correction and (momentum == "balanced" or not getattr(bed, "is_constant", False))
         self.n_ghosts = 0
+        self._last_work = None   # (positions, neighbourhood) of the last evaluation, reused by the samplers
         self.list_rebuilds = 0
         self.wall_reflections = 0
 
@@ -244,6 +245,7 @@ class SPHSolver(Method):
         if self.buffers is not None:
             self.buffers.update_states(state, state.time)
         work = self.update_depth(state, velocity)
+        self._last_work = (state.position.copy(), work)
         n_all = len(work.source)
         corr = np.ones(n_all)
         grad_corr = np.zeros((n_all, 2))
@@ -317,10 +319,14 @@ class SPHSolver(Method):
         """Volumes that entered and left through the open edges so far."""
         return self.buffers.report() if self.buffers is not None else None
 
-    def sample_depth(self, state, points: np.ndarray) -> np.ndarray:
-        """Depth at arbitrary points by Shepard interpolation of the particle depths (walls by ghosts)."""
-        points = np.ascontiguousarray(points, dtype=float)
-        work = self.update_depth(state)
+    def _sampling(self, state, points):
+        """The neighbourhood of the current positions (the last evaluation's when the particles have not
+        moved since) and, for each point, the particles whose support covers it (sorted order)."""
+        last = self._last_work
+        if last is None or last[0].shape != state.position.shape or not np.array_equal(last[0], state.position):
+            work = self.update_depth(state)
+        else:
+            work = last[1]
         radius = self.support * work.smoothing
         grid = build_grid(work.pos, self.support * float(np.median(work.smoothing)), self.dim)
         order = grid.order
@@ -328,9 +334,25 @@ class SPHSolver(Method):
         offsets, nbr = neighbour_list(points, np.zeros(len(points)), np.ones(len(points), dtype=np.bool_),
                                       pos, radius[order], grid.cell_start, grid.ncx, grid.ncy, grid.xmin,
                                       grid.ymin, grid.cell_size)
+        return work, order, pos, offsets, nbr
+
+    def sample_depth(self, state, points: np.ndarray) -> np.ndarray:
+        """Depth at arbitrary points by Shepard interpolation of the particle depths (walls by ghosts)."""
+        points = np.ascontiguousarray(points, dtype=float)
+        work, order, pos, offsets, nbr = self._sampling(state, points)
         out = np.empty(len(points))
         pairs.sample_depth(points, pos, work.mass[order], work.depth[order], work.smoothing[order],
                            offsets, nbr, *self._kernel_args(), out)
+        return out
+
+    def sample_velocity(self, state, points: np.ndarray) -> np.ndarray:
+        """Velocity at arbitrary points, Shepard-interpolated like the depth (ghosts mirror it at walls)."""
+        points = np.ascontiguousarray(points, dtype=float)
+        work, order, pos, offsets, nbr = self._sampling(state, points)
+        _, mirrored, _ = self._with_ghosts(state, state.velocity, self._reach)   # same ghosts, same order
+        out = np.empty((len(points), 2))
+        pairs.sample_values(points, pos, work.mass[order], work.depth[order], work.smoothing[order],
+                            np.ascontiguousarray(mirrored[work.order][order]), offsets, nbr, *self._kernel_args(), out)
         return out
 
     def settings(self) -> dict:
