@@ -99,6 +99,12 @@ class Case:
         """The parameters of the case's own method."""
         return self.options[self.method]
 
+    def resolved(self) -> dict:
+        """The case as it runs, as a case file: overrides applied, the method chosen, files by absolute path
+        (run folders keep it as case.yaml; running it again reproduces the run)."""
+        base = self.source_path.parent if self.source_path is not None else Path.cwd()
+        return {**_absolute_files(self.raw, base), "method": self.method}
+
 
 # --------------------------------------------------------------------------- helpers
 _TOP_KEYS = ("name", "description", "method", "time", "domain", "particles", "bed", "initial",
@@ -503,6 +509,18 @@ def _parse_bump_reference(r: dict) -> dict:
     return {"flow": flow,
             "discharge": number(r, "discharge", "reference", base.get("discharge"), exclusive_minimum=0),
             "downstream": number(r, "downstream", "reference", base.get("downstream"), exclusive_minimum=0)}
+
+
+def _absolute_files(node, base: Path):
+    """A copy of case data whose `file:` entries (rasters) are absolute paths."""
+    if isinstance(node, dict):
+        out = {k: _absolute_files(v, base) for k, v in node.items()}
+        if isinstance(out.get("file"), str) and not Path(out["file"]).is_absolute():
+            out["file"] = str((base / out["file"]).resolve())
+        return out
+    if isinstance(node, list):
+        return [_absolute_files(v, base) for v in node]
+    return node
 
 
 # --------------------------------------------------------------------------- gauges, sections, envelopes

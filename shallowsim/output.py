@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import threading
+import time
 from contextlib import contextmanager
 import re
 from pathlib import Path
@@ -43,6 +44,19 @@ def deferred_interrupt():
         signal.signal(signal.SIGINT, previous)
     if received:
         raise KeyboardInterrupt
+
+
+class RunLog:
+    """run.log: what happened, one timestamped line per event, each flushed to disk as it is written."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def write(self, line: str) -> None:
+        with open(self.path, "a") as fh:
+            fh.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')}  {line}\n")
+            fh.flush()
+            os.fsync(fh.fileno())
 
 
 def atomic_write_text(path: Path, text: str) -> None:

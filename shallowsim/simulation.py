@@ -3,19 +3,26 @@ from __future__ import annotations
 
 import os
 import platform
+import shlex
+import subprocess
+import sys
 import time as _time
 from dataclasses import dataclass
 from pathlib import Path
 
+import h5py
+import meshio
 import numba
 import numpy as np
+import scipy
+import yaml
 
 from . import __version__
 from .analysis import reference_errors, tracks_history, worst_of
 from .case import Case
 from .integrate import LoopResult, run_loop
 from .method import Method, method_spec
-from .output import SeriesWriter, deferred_interrupt, write_json
+from .output import RunLog, SeriesWriter, atomic_write_text, deferred_interrupt, write_json
 from .probes import Recorder
 from .state import ParticleState
 from .summary import RunSummary
@@ -74,6 +81,15 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None,
     started = _time.time()
     outputs = _Outputs(Path(out_dir), case, method) if out_dir is not None else None
     summary_path = Path(out_dir) / "summary.json" if out_dir is not None else None
+    command, versions, commit = shlex.join(sys.argv), _versions(), _git_commit()
+    log = RunLog(Path(out_dir) / "run.log") if out_dir is not None else None
+    if out_dir is not None:
+        write_case(Path(out_dir) / "case.yaml", case)
+        log.write(f"shallowsim {__version__}: {command}" + (f" (git {commit})" if commit else ""))
+        log.write(f"case {case.name} ({case.source_path or 'in memory'}), method {case.method}, {state.n} particles, "
+                  f"t_end {case.time.end:g} s; " + ", ".join(f"{k} {v}" for k, v in versions.items()))
+        for warning in case.warnings:
+            log.write(f"warning: {warning}")
 
     def summary(result: LoopResult | None, status: str, message: str = "") -> RunSummary:
         final_volume = state.total_volume
@@ -94,6 +110,7 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None,
                      "cpus": os.cpu_count(), "numba_threads": _numba_threads()},
             shallowsim_version=__version__,
             started=_time.strftime("%Y-%m-%dT%H:%M:%S", _time.localtime(started)),
+            command=command, versions=versions, git_commit=commit,
             # water through the open edges: the balance must be round-off small
             open_flow=flow, probes=recorder.report() if recorder is not None else {},
             volume_balance=(final_volume - initial_volume - flow["volume_in"] + flow["volume_out"]
@@ -103,6 +120,8 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None,
     history = []   # errors at every output time, for the references that are measured so
 
     def on_output(s: ParticleState) -> None:
+        if log is not None:
+            log.write(f"output t = {s.time:.6g} s, step {s.step}, {_time.time() - started:.1f} s since the start")
         if recorder is not None:
             if s.step == 0:
                 recorder.start(s)
@@ -136,7 +155,41 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None,
         record.errors = worst_of(history) if history else reference_errors(case, method, state)
     if summary_path is not None:
         write_json(summary_path, record.to_dict())
+        log.write(f"{record.status_line}; {record.steps} steps, loop {record.wall_seconds:.2f} s; water "
+                  f"{record.initial_volume:.10g} -> {record.final_volume:.10g}"
+                  + "".join(f"; {k} {v:.5g}" for k, v in record.errors.items() if isinstance(v, float)))
     return record
+
+
+def write_case(path: Path, case: Case) -> None:
+    """The resolved case as a case file: running it again reproduces the run."""
+    header = f"# resolved case of run {case.name}: overrides applied, files by absolute path\n"
+    if case.source_path is not None:
+        header += f"# source: {Path(case.source_path).resolve()}\n"
+    atomic_write_text(path, header + yaml.safe_dump(case.resolved(), sort_keys=False))
+
+
+def _versions() -> dict:
+    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+            "numba": numba.__version__, "meshio": meshio.__version__, "h5py": h5py.__version__,
+            "shallowsim": __version__}
+
+
+def _git_commit() -> str | None:
+    """The commit of the checkout shallowsim runs from, if it is one ("+dirty" with uncommitted changes)."""
+    root = Path(__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        return None
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=10)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if head.returncode != 0:
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def _numba_threads() -> int:

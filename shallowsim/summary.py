@@ -40,6 +40,9 @@ class RunSummary:
     machine: dict = field(default_factory=dict)
     shallowsim_version: str = ""
     started: str = ""
+    command: str = ""                     # the command line that ran it
+    versions: dict = field(default_factory=dict)   # python, numpy, scipy, numba, meshio, h5py
+    git_commit: str | None = None         # when shallowsim runs from a git checkout ("+dirty": uncommitted changes)
     open_flow: dict | None = None         # volume_in, volume_out, ... through open edges
     probes: dict = field(default_factory=dict)   # the volume through each section
     volume_balance: float | None = None   # final - initial - in + out: round-off when all is counted

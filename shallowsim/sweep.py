@@ -44,7 +44,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numba
-import yaml
 
 from . import simulation
 from .analysis import norms, observed_order, radial_solution
@@ -341,8 +340,6 @@ def _run_point(task: dict) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "point.json", _identity(task))
         case = load_case(task["case_path"], task["overrides"], task["method"])
-        atomic_write_text(out / "case.yaml", f"# resolved case of sweep run {task['name']}\n"
-                          f"# source: {task['case_path']}\n" + yaml.safe_dump(case.raw, sort_keys=False))
         prepared = simulation.prepare(case)
         summary = simulation.run(prepared, out)
     except CaseError as err:

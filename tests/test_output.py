@@ -349,7 +349,7 @@ def test_paraview_reads_pvd_and_xdmf(run, vtus, tmp_path):
 def test_completed_run_leaves_exactly_the_expected_files(run):
     out, summary = run
     k = len(summary["output_times"])
-    expected = ({f"{NAME}.pvd", f"{NAME}.xdmf", "summary.json"}
+    expected = ({f"{NAME}.pvd", f"{NAME}.xdmf", "summary.json", "case.yaml", "run.log"}
                 | {f"{NAME}_{i:05d}.vtu" for i in range(k)} | {f"{NAME}_{i:05d}.h5" for i in range(k)})
     assert {p.name for p in out.iterdir()} == expected
     assert not list(out.glob("*.tmp"))
@@ -500,3 +500,19 @@ def test_summary_json(run, vtus):
     assert data["volume_relative_change"] == pytest.approx(
         (data["final_volume"] - data["initial_volume"]) / data["initial_volume"], abs=1e-15)
     assert data["output_times"] == TIMES
+
+
+def test_run_folder_reproduces_the_run(tmp_path):
+    """Every run folder holds the resolved case (overrides applied, the method chosen) and run.log;
+    running that case.yaml again gives the same errors, to the last digit (one thread)."""
+    from shallowsim.api import run
+    from shallowsim.case import load_case
+    first = run(load_case("dambreak_1d_sph", ["particles.count=200", "time.end=4"], "sph"), out=tmp_path / "a",
+                threads=1)
+    again = run(load_case(tmp_path / "a" / "case.yaml"), out=tmp_path / "b", threads=1)
+    assert first.summary.errors == again.summary.errors and first.summary.errors["E1_axis"] > 0
+    saved = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert saved["versions"]["numpy"] == np.__version__ and saved["command"]
+    log = (tmp_path / "a" / "run.log").read_text().splitlines()
+    assert "dambreak_1d_sph" in log[1] and log[-1].split("  ", 1)[1].startswith("completed")
+    assert sum("output t = " in line for line in log) == len(saved["output_times"])
