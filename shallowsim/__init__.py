@@ -11,7 +11,8 @@ __all__ = ["__version__", *_API]
 
 
 def __getattr__(name):
-    if name in _API:
+    if name in _API or name == "api":
         import importlib   # the API loads on first use: `import shallowsim.errors` stays cheap
-        return getattr(importlib.import_module(f"{__name__}.{_API[name]}"), name)
+        module = importlib.import_module(f"{__name__}.{_API.get(name, name)}")
+        return module if name == "api" else getattr(module, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -82,7 +82,7 @@ class Case:
     bed: fields.Field
     initial: fields.InitialState
     g: float
-    manning: float
+    manning: float | fields.Field     # Manning's n: a number or a field of it (regions, raster)
     reference: ReferenceSpec | None
     options: dict = field(default_factory=dict)    # method name -> its parameters (every registered method)
     source_path: Path | None = None
@@ -273,7 +273,12 @@ def _parse_particles(d: dict, domain: Domain, default_layout: str) -> ParticleSp
     return ParticleSpec(spacing, layout, center, count)
 
 
-def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
+FIELD_TYPES = {"bed": ("constant", "profile", "bump", "paraboloid", "raster"),
+               "initial": ("constant", "dam_break", "column", "regions", "plane"),
+               "roughness": ("constant", "regions", "raster")}
+
+
+def _parse_field(value, path: str, base_dir: Path | None, *, kind: str = "initial",
                  nonnegative=False) -> fields.Field:
     """A scalar field: a number, or {type: constant|profile|bump|raster|dam_break|column|regions, ...}."""
     def level(d, key, default=None, required=True):
@@ -290,9 +295,7 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
             fail(path, f"must be >= 0, got {v:g}")
         return fields.Constant(v)
     d = mapping(value, path)
-    types = ["constant", "dam_break", "column", "regions", "plane"] if not allow_raster else \
-        ["constant", "profile", "bump", "paraboloid", "raster"]
-    ftype = choice(d, "type", path, types, required=True)
+    ftype = choice(d, "type", path, FIELD_TYPES[kind], required=True)
     if ftype == "constant":
         check_keys(d, path, ("type", "value"))
         return fields.Constant(level(d, "value"))
@@ -334,20 +337,30 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
         return fields.Bump(center, number(d, "height", path, 0.2),
                            number(d, "half_width", path, 2.0, exclusive_minimum=0))
     if ftype == "raster":
-        check_keys(d, path, ("type", "file"))
+        check_keys(d, path, ("type", "file", "nodata"))
         if not isinstance(d.get("file"), str):
-            fail(f"{path}.file", "is required (path to a .asc or .npz grid)")
+            fail(f"{path}.file", "is required (path to a .tif, .asc or .npz grid)")
         fpath = Path(d["file"])
         if not fpath.is_absolute() and base_dir is not None:
             fpath = base_dir / fpath
         if not fpath.exists():
             fail(f"{path}.file", f"no such file: {fpath}")
+        nodata = d.get("nodata", "error")
+        if not (nodata in ("error", "nearest") or (isinstance(nodata, (int, float)) and not isinstance(nodata, bool)
+                                                   and math.isfinite(nodata))):
+            fail(f"{path}.nodata", f"must be error, nearest or a number (the value NODATA cells take), "
+                 f"got {kind_of(nodata)}")
         try:
-            return fields.read_raster(fpath)
+            raster = fields.read_raster(fpath)
         except (ValueError, OSError) as err:
             fail(f"{path}.file", f"{fpath.name}: {err}")
         except Exception as err:  # any other failure reading a user's file is still bad input
             fail(f"{path}.file", f"{fpath.name}: cannot read ({type(err).__name__}: {err})")
+        if np.all(raster.nodata):
+            fail(f"{path}.file", f"{fpath.name} holds only NODATA")
+        if nodata != "error" and np.any(raster.nodata):
+            raster = raster.filled(None if nodata == "nearest" else float(nodata))
+        return raster
     if ftype == "dam_break":
         check_keys(d, path, ("type", "position", "direction", "upstream", "downstream", "ramp"))
         raw_dir = d.get("direction", [1.0, 0.0])
@@ -385,6 +398,46 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
         polys.append(polygon(reg["polygon"], f"{rp}.polygon"))
         vals.append(_nonneg(reg, "value", rp) if nonnegative else number(reg, "value", rp, required=True))
     return fields.Regions(level(d, "default"), polys, vals)
+
+
+def _parse_roughness(value, base_dir: Path | None, domain: Domain):
+    """physics.manning: a number, or a field of Manning's n (regions of land use, a raster), 0 <= n <= 1."""
+    if value is None or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+        return number({"manning": value}, "manning", "physics", 0.0, minimum=0, maximum=1.0)
+    field = _parse_field(value, "physics.manning", base_dir, kind="roughness", nonnegative=True)
+    _check_raster(field, "physics.manning", domain)
+    values = field.values[np.isfinite(field.values)] if isinstance(field, fields.Raster) else \
+        np.array([field.default, *field.values]) if isinstance(field, fields.Regions) else np.array([field.value])
+    if np.any(values > 1.0):
+        fail("physics.manning", f"Manning's n must be <= 1, got {values.max():g}")
+    return field
+
+
+def _check_raster(field, path: str, domain: Domain) -> None:
+    """A raster must cover the domain, and hold no NODATA where the domain reads it."""
+    if not isinstance(field, fields.Raster):
+        return
+    lo, hi = field.extent
+    tol = 1e-9 * max(1.0, float(np.max(np.abs(np.concatenate([lo, hi])))))
+    outside = np.nonzero(np.any(domain.vertices < lo - tol, axis=1) | np.any(domain.vertices > hi + tol, axis=1))[0]
+    if len(outside):   # (a 1D case's vertices lie on y = 0, where it reads the raster)
+        v = domain.vertices[outside[0]]
+        fail(f"{path}.file", f"the domain reaches ({v[0]:g}, {v[1]:g}), outside {field.name}'s extent "
+             f"[{lo[0]:g}, {hi[0]:g}] x [{lo[1]:g}, {hi[1]:g}]")
+    if not np.any(field.nodata):
+        return
+    iy, ix = np.nonzero(field.nodata)
+    centres = np.column_stack([field.x[ix], field.y[iy]])
+    reach = float(np.hypot(*field.cell))          # bilinear reads a cell up to one cell away from its centre
+    if domain.dim == 1:
+        near = (np.abs(centres[:, 1]) < reach) & (centres[:, 0] > domain.vertices[0, 0] - reach) \
+            & (centres[:, 0] < domain.vertices[1, 0] + reach)
+    else:
+        near = domain.contains(centres) | (domain.edge_distance(centres) < reach)
+    if np.any(near):
+        c = centres[np.argmax(near)]
+        fail(f"{path}.file", f"{field.name} has NODATA where the domain reads it ({int(near.sum())} cells, the "
+             f"first at ({c[0]:g}, {c[1]:g})); set {path}.nodata: nearest, or a number, to fill them")
 
 
 def _nonneg(d, key, path):
@@ -627,13 +680,14 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     time = _parse_time(data)
     domain = _parse_domain(data)
     particles = _parse_particles(data, domain, spec.default_layout(domain))
-    bed = _parse_field(data.get("bed", 0.0), "bed", base_dir, allow_raster=True) if data.get("bed") is not None \
+    bed = _parse_field(data.get("bed", 0.0), "bed", base_dir, kind="bed") if data.get("bed") is not None \
         else fields.Constant(0.0)
+    _check_raster(bed, "bed", domain)
     initial = _parse_initial(data, domain.dim, base_dir)
     phys = mapping(data.get("physics", {}) or {}, "physics")
     check_keys(phys, "physics", ("g", "manning"))
     g = number(phys, "g", "physics", 9.81, exclusive_minimum=0)
-    manning = number(phys, "manning", "physics", 0.0, minimum=0, maximum=1.0)
+    manning = _parse_roughness(phys.get("manning"), base_dir, domain)
     options = {m: method_spec(m).parse(data.get(m), m) for m in methods}
     if "output" in data and data["output"] is not None:
         check_keys(mapping(data["output"], "output"), "output", ())

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
+from scipy.ndimage import distance_transform_edt
 
 from .geometry import points_in_polygon
 
@@ -91,11 +92,41 @@ class Plane(Field):
 
 
 class Raster(Field):
-    """Gridded values with bilinear interpolation (values beyond the grid are clamped to its edge)."""
+    """Gridded values at pixel centres, bilinear in between (points beyond the outer centres take the
+    edge's values: the grid covers its cells up to their outer edges). NODATA cells are NaN until
+    `fill` replaces them."""
 
-    def __init__(self, x: np.ndarray, y: np.ndarray, values: np.ndarray):
+    def __init__(self, x: np.ndarray, y: np.ndarray, values: np.ndarray, crs: str | None = None,
+                 name: str = "raster"):
         self.x, self.y, self.values = x, y, values
+        self.crs = crs          # the coordinate reference system (WKT) of a GeoTIFF, None otherwise
+        self.name = name
         self._interp = RegularGridInterpolator((y, x), values, method="linear", bounds_error=False)
+
+    @property
+    def cell(self) -> tuple[float, float]:
+        return float(self.x[1] - self.x[0]), float(self.y[1] - self.y[0])
+
+    @property
+    def extent(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower left, upper right) corners of the cells the grid covers."""
+        half = 0.5 * np.array(self.cell)
+        return np.array([self.x[0], self.y[0]]) - half, np.array([self.x[-1], self.y[-1]]) + half
+
+    @property
+    def nodata(self) -> np.ndarray:
+        return ~np.isfinite(self.values)
+
+    def filled(self, value: float | None) -> "Raster":
+        """NODATA cells replaced by `value`, or by the nearest valid cell's value when None."""
+        values = self.values.copy()
+        missing = self.nodata
+        if value is not None:
+            values[missing] = value
+        else:
+            index = distance_transform_edt(missing, return_distances=False, return_indices=True)
+            values = values[tuple(index)]
+        return Raster(self.x, self.y, values, self.crs, self.name)
 
     def __call__(self, points):
         px = np.clip(points[:, 0], self.x[0], self.x[-1])
@@ -104,54 +135,82 @@ class Raster(Field):
 
 
 def read_raster(path: Path) -> Raster:
-    """Read an ESRI ASCII grid (.asc) or a NumPy archive (.npz with arrays x, y, z[ny, nx]).
+    """Read a GeoTIFF (.tif, .tiff: rasterio, the `geo` extra), an ESRI ASCII grid (.asc) or a NumPy
+    archive (.npz with arrays x, y, z[ny, nx]). NODATA cells are NaN.
 
     Raises ValueError with a one-line reason on malformed files.
     """
     path = Path(path)
-    if path.suffix.lower() == ".npz":
+    crs = None
+    suffix = path.suffix.lower()
+    if suffix in (".tif", ".tiff"):
+        x, y, z, crs = _read_geotiff(path)
+    elif suffix == ".npz":
         with np.load(path) as data:
             missing = [k for k in ("x", "y", "z") if k not in data]
             if missing:
                 raise ValueError(f"missing array(s) {', '.join(missing)} (need x, y, z)")
             x, y, z = (np.asarray(data[k], dtype=float) for k in ("x", "y", "z"))
-    elif path.suffix.lower() == ".asc":
-        header = {}
-        with open(path) as fh:
-            lines = fh.readlines()
-        k = 0
-        # header lines start with a key (letters and underscores: NODATA_value), data lines with a number
-        while k < len(lines) and lines[k].split() and lines[k].split()[0].replace("_", "").isalpha():
-            key, val = lines[k].split()[:2]
-            header[key.lower()] = float(val)
-            k += 1
-        for key in ("ncols", "nrows", "cellsize"):
-            if key not in header:
-                raise ValueError(f"ESRI grid header lacks {key}")
-        ncols, nrows, cs = int(header["ncols"]), int(header["nrows"]), header["cellsize"]
-        grid = np.array(" ".join(lines[k:]).split(), dtype=float)
-        if grid.size != ncols * nrows:
-            raise ValueError(f"ESRI grid has {grid.size} values, header says {nrows} x {ncols}")
-        grid = grid.reshape(nrows, ncols)[::-1]  # file rows run north to south
-        if "xllcenter" in header:
-            x0, y0 = header["xllcenter"], header["yllcenter"]
-        else:
-            x0, y0 = header.get("xllcorner", 0.0) + cs / 2, header.get("yllcorner", 0.0) + cs / 2
-        nodata = header.get("nodata_value")
-        if nodata is not None and np.any(grid == nodata):
-            raise ValueError("ESRI grid contains NODATA cells; fill them before use")
-        x = x0 + cs * np.arange(ncols)
-        y = y0 + cs * np.arange(nrows)
-        z = grid
+    elif suffix == ".asc":
+        x, y, z = _read_esri_ascii(path)
     else:
-        raise ValueError("raster files must be .asc (ESRI ASCII grid) or .npz (x, y, z)")
+        raise ValueError("raster files must be .tif (GeoTIFF), .asc (ESRI ASCII grid) or .npz (x, y, z)")
     if x.ndim != 1 or y.ndim != 1 or z.shape != (len(y), len(x)):
         raise ValueError(f"z must have shape (len(y), len(x)) = ({len(y)}, {len(x)}), got {z.shape}")
     if len(x) < 2 or len(y) < 2 or np.any(np.diff(x) <= 0) or np.any(np.diff(y) <= 0):
         raise ValueError("x and y must be increasing with at least two values each")
-    if not np.all(np.isfinite(z)):
-        raise ValueError("z contains non-finite values")
-    return Raster(x, y, z)
+    if np.any(np.isinf(z)):
+        raise ValueError("z contains infinite values")
+    return Raster(x, y, z, crs, path.name)
+
+
+def _read_esri_ascii(path: Path):
+    header = {}
+    with open(path) as fh:
+        lines = fh.readlines()
+    k = 0
+    # header lines start with a key (letters and underscores: NODATA_value), data lines with a number
+    while k < len(lines) and lines[k].split() and lines[k].split()[0].replace("_", "").isalpha():
+        key, val = lines[k].split()[:2]
+        header[key.lower()] = float(val)
+        k += 1
+    for key in ("ncols", "nrows", "cellsize"):
+        if key not in header:
+            raise ValueError(f"ESRI grid header lacks {key}")
+    ncols, nrows, cs = int(header["ncols"]), int(header["nrows"]), header["cellsize"]
+    grid = np.array(" ".join(lines[k:]).split(), dtype=float)
+    if grid.size != ncols * nrows:
+        raise ValueError(f"ESRI grid has {grid.size} values, header says {nrows} x {ncols}")
+    grid = grid.reshape(nrows, ncols)[::-1]  # file rows run north to south
+    if "xllcenter" in header:
+        x0, y0 = header["xllcenter"], header["yllcenter"]
+    else:
+        x0, y0 = header.get("xllcorner", 0.0) + cs / 2, header.get("yllcorner", 0.0) + cs / 2
+    nodata = header.get("nodata_value")
+    if nodata is not None:
+        grid[grid == nodata] = np.nan
+    return x0 + cs * np.arange(ncols), y0 + cs * np.arange(nrows), grid
+
+
+def _read_geotiff(path: Path):
+    """Band 1 of a north-up GeoTIFF: pixel-centre coordinates, values (NODATA as NaN) and the CRS."""
+    try:
+        import rasterio   # optional (pip install 'shallowsim[geo]'): only for GeoTIFF files
+    except ImportError:
+        raise ValueError("reading GeoTIFF needs rasterio: pip install 'shallowsim[geo]'") from None
+    with rasterio.open(path) as src:
+        t = src.transform
+        if t.b != 0 or t.d != 0:
+            raise ValueError("the raster is rotated or sheared; warp it north-up first (gdalwarp)")
+        z = src.read(1, masked=True).astype(float).filled(np.nan)
+        crs = src.crs.to_wkt() if src.crs is not None else None
+    x = t.c + t.a * (np.arange(z.shape[1]) + 0.5)
+    y = t.f + t.e * (np.arange(z.shape[0]) + 0.5)
+    if t.e < 0:   # rows run north to south: flip so y increases
+        y, z = y[::-1], z[::-1]
+    if t.a < 0:
+        x, z = x[::-1], z[:, ::-1]
+    return x, y, z, crs
 
 
 @dataclass

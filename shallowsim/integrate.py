@@ -58,8 +58,11 @@ def make_integrator(spec):
     return Newmark(spec.newmark_beta, spec.newmark_gamma)
 
 
-def apply_friction(state, dt: float, manning: float, g: float) -> None:
+def apply_friction(state, dt: float, manning, g: float) -> None:
     """Manning friction, implicit in time (SPEC §1): u <- u / (1 + dt g n^2 |u| / h^(4/3)).
+
+    `manning` is Manning's n: a number, or a field of it (land-use regions, a raster) read at the
+    particles' positions.
 
     This is the exact solution of du/dt = -g n^2 |u| u / h^(4/3) over dt with h frozen (1/|u|
     grows by dt g n^2 / h^(4/3); the direction is kept), so it is unconditionally stable and
@@ -67,10 +70,11 @@ def apply_friction(state, dt: float, manning: float, g: float) -> None:
     the integrator step: second order in the coupling with the other terms (once per step
     after it, Lie splitting, the positions were first order).
     """
-    if manning <= 0:
+    n = manning(state.position) if callable(manning) else manning
+    if np.all(n <= 0):
         return
     speed = np.linalg.norm(state.velocity, axis=1)
-    factor = 1.0 + dt * g * manning * manning * speed / np.maximum(state.depth, 1e-12) ** (4.0 / 3.0)
+    factor = 1.0 + dt * g * n * n * speed / np.maximum(state.depth, 1e-12) ** (4.0 / 3.0)
     state.velocity /= factor[:, None]
 
 
@@ -108,7 +112,7 @@ def check_state(state, method) -> str | None:
     return None
 
 
-def run_loop(state, method, time_spec, *, g: float, manning: float,
+def run_loop(state, method, time_spec, *, g: float, manning,
              on_output: Callable[[object], None],
              on_progress: Callable[[float, float, int, float], None] | None = None) -> LoopResult:
     """Advance `state` to time_spec.end, calling `on_output(state)` at every output time."""

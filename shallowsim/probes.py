@@ -238,8 +238,12 @@ class Recorder:
             if csv is not None:
                 csv.flush()
         if self.envelope_path is not None:
-            write_image(self.envelope_path, self.origin, self.spec.envelope.spacing, self.shape,
-                        {"max_depth": self.max_depth, "max_speed": self.max_speed, "arrival_time": self.arrival})
+            arrays = {"max_depth": self.max_depth, "max_speed": self.max_speed, "arrival_time": self.arrival}
+            write_image(self.envelope_path, self.origin, self.spec.envelope.spacing, self.shape, arrays)
+            crs = getattr(self.bed, "crs", None)
+            if crs is not None:   # the bed came from a GeoTIFF: the envelopes go back to GIS in its CRS
+                write_geotiff(self.envelope_path.with_suffix(".tif"), self.origin, self.spec.envelope.spacing,
+                              self.shape, arrays, crs)
 
     def report(self) -> dict:
         """For summary.json: the volume through each section."""
@@ -274,3 +278,18 @@ def write_image(path: Path, origin: np.ndarray, spacing: float, shape, arrays: d
         parts.append(f'        <DataArray type="Float64" Name="{name}" format="binary">{blob}</DataArray>\n')
     parts.append("      </PointData>\n    </Piece>\n  </ImageData>\n</VTKFile>\n")
     atomic_write_text(path, "".join(parts))
+
+
+def write_geotiff(path: Path, origin: np.ndarray, spacing: float, shape, arrays: dict, crs: str) -> None:
+    """The same grids as a GeoTIFF, one band each (named), north up, in `crs`; written, then renamed."""
+    import rasterio   # optional (the geo extra): only when the bed came from a GeoTIFF
+    from rasterio.transform import from_origin   # with rasterio, as above
+    nx, ny = int(shape[0]), int(shape[1])
+    west, north = origin[0] - 0.5 * spacing, origin[1] - 0.5 * spacing + ny * spacing
+    tmp = path.with_name(path.name + ".tmp")
+    with rasterio.open(tmp, "w", driver="GTiff", width=nx, height=ny, count=len(arrays), dtype="float64",
+                       crs=crs, transform=from_origin(west, north, spacing, spacing), nodata=np.nan) as dst:
+        for band, (name, values) in enumerate(arrays.items(), start=1):
+            dst.write(np.asarray(values, dtype=float).reshape(ny, nx)[::-1], band)   # rows north to south
+            dst.set_band_description(band, name)
+    os.replace(tmp, path)
