@@ -207,7 +207,7 @@ class Recorder:
             after = pos[known]
             volume = state.volume[known]
             for k, s in enumerate(self.spec.sections):
-                self.passed[k] += float(np.sum(volume * _crossing_sign(before, after, s)))
+                self.passed[k] += float(np.sum(volume * crossing_sign(before, after, s)))
         self.previous = (ids.copy(), pos.copy())
 
     def _update_envelope(self, state) -> None:
@@ -251,7 +251,7 @@ class Recorder:
             if self.spec.sections else {}
 
 
-def _crossing_sign(before: np.ndarray, after: np.ndarray, section: Section) -> np.ndarray:
+def crossing_sign(before: np.ndarray, after: np.ndarray, section: Section) -> np.ndarray:
     """+1 where the move before -> after crosses the segment along its normal, -1 against, else 0."""
     n = section.normal
     side0 = (before - section.start) @ n

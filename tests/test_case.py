@@ -353,9 +353,10 @@ def test_raster_asc_with_nodata_is_rejected(tmp_path):
     expect_raster_error(tmp_path, "bed.asc", "bed.asc")
 
 
-def test_raster_asc_nodata_message(tmp_path):
+def test_raster_smaller_than_the_domain(tmp_path):
+    """(NODATA, now read as missing and checked where the domain reads it, is tested in test_dem.py.)"""
     (tmp_path / "bed.asc").write_text("ncols 2\nnrows 2\ncellsize 1\nNODATA_value -9999\n1 2\n-9999 4\n")
-    expect_raster_error(tmp_path, "bed.asc", "NODATA cells")
+    expect_raster_error(tmp_path, "bed.asc", "the domain reaches (10, 0), outside bed.asc's extent [0, 2] x [0, 2]")
 
 
 def test_raster_npz_missing_arrays(tmp_path):

@@ -10,7 +10,7 @@ from click.testing import CliRunner
 import shallowsim
 from shallowsim.cli import main
 from shallowsim.errors import CaseError
-from shallowsim.probes import Section, _crossing_sign
+from shallowsim.probes import Section, crossing_sign
 from shallowsim.reference import stoker
 
 GAUGES = [{"name": f"G{x}", "point": x} for x in (300, 450, 550, 700)]
@@ -78,7 +78,7 @@ def test_crossings_are_signed_and_stay_on_the_segment():
     s = Section("s", np.array([0.0, 0.0]), np.array([0.0, 2.0]))       # normal +x
     before = np.array([[-1.0, 1.0], [1.0, 1.0], [-1.0, 3.0], [-1.0, 1.0], [0.5, 0.5]])
     after = np.array([[1.0, 1.0], [-1.0, 1.0], [1.0, 3.0], [-0.5, 1.0], [0.7, 0.5]])
-    assert list(_crossing_sign(before, after, s)) == [1.0, -1.0, 0.0, 0.0, 0.0]
+    assert list(crossing_sign(before, after, s)) == [1.0, -1.0, 0.0, 0.0, 0.0]
 
 
 def test_envelopes_gauge_and_section_files_through_the_cli(tmp_path):
