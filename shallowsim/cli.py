@@ -276,7 +276,8 @@ def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, thre
 @click.option("--case", "case_arg", default=None,
               help="The run's case, for its reference (default: RUN_DIR/case.yaml, else the bundled case).")
 @click.option("--size", default="1200x700", metavar="WxH", help="Image size in pixels.")
-def plot(run_dir, out_dir, times, case_arg, size):
+@click.option("--animate", is_flag=True, help="Also animation.gif: the plan view at every output time (2D runs).")
+def plot(run_dir, out_dir, times, case_arg, size, animate):
     """Write PNGs of a run (depth profiles against the reference, plan view) or a sweep (convergence)."""
     from . import plot as plots   # VTK loads only for pictures
     try:
@@ -284,7 +285,7 @@ def plot(run_dir, out_dir, times, case_arg, size):
         wanted = plots.parse_times(times) if times else None
         case_path = catalog.resolve(case_arg) if case_arg else None
         written = plots.plot(Path(run_dir), Path(out_dir) if out_dir else None, wanted, case_path,
-                             (width, height))
+                             (width, height), animate)
     except CaseError as err:
         _bad_input(err)
     except KeyboardInterrupt:

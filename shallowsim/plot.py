@@ -6,6 +6,8 @@
 * `plan.png` (2D): a plan view of the depth at the last of those times with velocity arrows;
   NVM runs show their Voronoi cells, SPH runs the particles' Delaunay triangulation. Long, thin
   domains are drawn with the y axis stretched (said in the title);
+* `animation.gif` (`--animate`): the plan view at every output time, one colour range;
+* `gauges.png`, `sections.png` when the run has gauges or sections;
 * for a sweep folder, `convergence.png` (log-log error against spacing, fitted order in the
   legend) and `profiles.png` (every run's final depth on the axis against the reference).
 
@@ -13,6 +15,7 @@ Line plots are pyvista `Chart2D`s; matplotlib is not needed.
 """
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -79,14 +82,14 @@ def _save_chart(chart, path: Path, size) -> Path:
 
 
 def plot(path: Path, out_dir: Path | None = None, times=None, case_path: Path | None = None,
-         size=(1200, 700)) -> list[Path]:
-    """The pictures of a run folder or a sweep folder; returns the PNG paths written."""
+         size=(1200, 700), animate: bool = False) -> list[Path]:
+    """The pictures of a run folder or a sweep folder; returns the paths written."""
     path = Path(path)
     if (path / "sweep.json").exists():
         return plot_sweep(path, out_dir, size)
     if not (path / "summary.json").exists():
         raise PlotError(f"{path}: neither a run folder (summary.json) nor a sweep folder (sweep.json)")
-    return plot_run(path, out_dir, times, case_path, size)
+    return plot_run(path, out_dir, times, case_path, size, animate)
 
 
 # --------------------------------------------------------------------------- a run
@@ -140,7 +143,7 @@ def _profile(snapshot, points, field: str):
 
 
 def plot_run(run_dir: Path, out_dir: Path | None = None, times=None, case_path: Path | None = None,
-             size=(1200, 700)) -> list[Path]:
+             size=(1200, 700), animate: bool = False) -> list[Path]:
     run_dir = Path(run_dir)
     out_dir = Path(out_dir) if out_dir else run_dir
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -153,7 +156,53 @@ def plot_run(run_dir: Path, out_dir: Path | None = None, times=None, case_path: 
     last = read_snapshot(pvd, chosen[-1])
     if np.ptp(last.position[:, 1]) > 0:
         written.append(plan_view(run_dir, summary, last, out_dir / "plan.png", size, case))
+        if animate:
+            written.append(animation(run_dir, summary, pvd, out_dir / "animation.gif", size, case))
+    elif animate:
+        raise PlotError(f"{run_dir}: --animate draws the plan view, which a 1D run has not")
+    if (run_dir / "gauges.csv").exists():
+        written.append(gauge_chart(run_dir / "gauges.csv", summary, out_dir / "gauges.png", size))
+    if (run_dir / "sections.csv").exists():
+        written.append(section_chart(run_dir / "sections.csv", summary, out_dir / "sections.png", size))
     return written
+
+
+def _read_csv(path: Path, key: str) -> dict[str, dict[str, np.ndarray]]:
+    """A probe CSV as {probe name: {column: values}}."""
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    out: dict[str, dict[str, list]] = {}
+    for row in rows:
+        series = out.setdefault(row[key], {})
+        for column, value in row.items():
+            if column != key:
+                series.setdefault(column, []).append(float(value))
+    return {name: {c: np.array(v) for c, v in cols.items()} for name, cols in out.items()}
+
+
+def gauge_chart(path: Path, summary, png: Path, size) -> Path:
+    """Depth against time at every gauge."""
+    pv = _pyvista()
+    chart = pv.Chart2D(x_label="t (s)", y_label="depth (m)")
+    for k, (name, series) in enumerate(_read_csv(path, "gauge").items()):
+        chart.line(series["time"], series["depth"], color=COLORS[k % len(COLORS)], width=2.0, label=name)
+    chart.title = f"{summary.case}: {summary.method.upper()}, gauges"
+    chart.legend_visible = True
+    return _save_chart(chart, png, size)
+
+
+def section_chart(path: Path, summary, png: Path, size) -> Path:
+    """The flux through every section against time (the discharge counted from crossings, dashed)."""
+    pv = _pyvista()
+    chart = pv.Chart2D(x_label="t (s)", y_label="discharge (m^3/s; m^2/s in 1D)")
+    for k, (name, series) in enumerate(_read_csv(path, "section").items()):
+        color = COLORS[k % len(COLORS)]
+        chart.line(series["time"], series["flux"], color=color, width=2.0, label=f"{name} flux")
+        chart.line(series["time"], series["discharge"], color=color, width=1.0, style="--",
+                   label=f"{name} from crossings")
+    chart.title = f"{summary.case}: {summary.method.upper()}, sections"
+    chart.legend_visible = True
+    return _save_chart(chart, png, size)
 
 
 def profile_chart(run_dir, case, summary, times, path: Path, size) -> Path:
@@ -194,9 +243,37 @@ def _stretch(extent) -> float:
 
 
 def plan_view(run_dir, summary, snap, path: Path, size, case=None) -> Path:
+    """The depth in plan at one output time, with axes in metres, the walls and a velocity scale."""
+    plotter = _plan_plotter(run_dir, summary, snap, size, case)
+    plotter.screenshot(str(path))
+    plotter.close()
+    return path
+
+
+def animation(run_dir, summary, pvd, path: Path, size, case=None, max_frames: int = 200) -> Path:
+    """The plan view at every output time (at most `max_frames`, evenly picked) as an animated GIF;
+    the colour range is the whole run's, so frames compare."""
+    from PIL import Image   # pyvista's own dependency; only for animations
+    steps = series_times(pvd)
+    picked = steps if len(steps) <= max_frames else [steps[i] for i in
+                                                     np.linspace(0, len(steps) - 1, max_frames).astype(int)]
+    snaps = [read_snapshot(pvd, t) for t, _ in picked]
+    clim = (min(float(s.depth.min()) for s in snaps), max(float(s.depth.max()) for s in snaps))
+    frames = []
+    for snap in snaps:
+        plotter = _plan_plotter(run_dir, summary, snap, size, case, clim)
+        frames.append(Image.fromarray(plotter.screenshot(return_img=True)))
+        plotter.close()
+    tmp = path.with_name(path.name + ".tmp")
+    frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=200, loop=0)
+    tmp.replace(path)
+    return path
+
+
+def _plan_plotter(run_dir, summary, snap, size, case=None, clim=None):
     pv = _pyvista()
     pos = snap.position
-    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    lo, hi = (case.domain.bounds if case is not None else (pos.min(axis=0), pos.max(axis=0)))
     stretch = _stretch(hi - lo)
     cells_pvd = Path(run_dir) / f"{summary.case}_cells.pvd"
     mesh = None
@@ -221,40 +298,58 @@ def plan_view(run_dir, summary, snap, path: Path, size, case=None) -> Path:
 
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     plotter.background_color = "white"
-    plotter.add_mesh(mesh, scalars="depth", cmap="viridis", show_edges=False, lighting=False,
+    plotter.add_mesh(mesh, scalars="depth", cmap="viridis", show_edges=False, lighting=False, clim=clim,
                      scalar_bar_args={"title": "depth (m)", "vertical": False, "position_x": 0.25,
                                       "position_y": 0.03, "width": 0.5, "height": 0.07, "color": "black",
                                       "fmt": "%.3g"})
-    arrows = _arrows(pos, snap.fields["velocity"][:, :2], stretch, hi - lo)
+    if case is not None:   # the walls (open edges dashed in blue)
+        v = case.domain.vertices
+        for k, kind in enumerate(case.domain.edge_kinds):
+            ends = np.array([v[k], v[(k + 1) % len(v)]]) * np.array([1.0, stretch])
+            line = pv.Line(np.append(ends[0], 0.02), np.append(ends[1], 0.02))
+            plotter.add_mesh(line, color="black" if kind == "wall" else "#1f77b4", line_width=3 if kind == "wall"
+                             else 2, lighting=False)
+    velocity = snap.fields["velocity"][:, :2]
+    arrows, scale = _arrows(pos, velocity, stretch, hi - lo)
     if arrows is not None:
         plotter.add_mesh(arrows, color="#e8413c", lighting=False)
+        plotter.add_text(f"arrow: {scale:.3g} m/s per {_arrow_cell(hi - lo, stretch):.3g} m", position="lower_right",
+                         font_size=9, color="#e8413c")
     title = (f"{summary.case}: {summary.method.upper()}, t = {snap.time:g} s, "
              f"{len(pos)} particles" + (f"  (y stretched x{stretch:.3g})" if stretch > 1 else ""))
     plotter.add_text(title, position="upper_left", font_size=11, color="black")
+    # axes in metres: the bounds of the drawn (possibly stretched) domain, labelled with the true ones
+    plotter.show_bounds(bounds=[lo[0], hi[0], lo[1] * stretch, hi[1] * stretch, 0, 0],
+                        axes_ranges=[lo[0], hi[0], lo[1], hi[1], 0, 0], xtitle="x (m)", ytitle="y (m)",
+                        ztitle="z", show_zaxis=False, color="black", font_size=14, location="outer", ticks="outside", use_2d=True,
+                        grid=False)
     plotter.view_xy()
     plotter.reset_camera()
     camera = plotter.camera
-    camera.tight(padding=0.2, adjust_render_window=False, view="xy")
+    camera.tight(padding=0.25, adjust_render_window=False, view="xy")
     # room for the colour bar below the domain: move the view down by 4.5 % of its height
-    shift = 0.09 * camera.parallel_scale
+    shift = 0.12 * camera.parallel_scale
     fx, fy, fz = camera.focal_point
     px, py, pz = camera.position
     camera.focal_point = (fx, fy - shift, fz)
     camera.position = (px, py - shift, pz)
-    plotter.screenshot(str(path))
-    plotter.close()
-    return path
+    return plotter
+
+
+def _arrow_cell(extent, stretch: float) -> float:
+    """The spacing of the arrows' grid, in drawn metres (the longest arrow is 0.9 of it)."""
+    return max(extent[0], extent[1] * stretch) / 30.0
 
 
 def _arrows(pos, velocity, stretch: float, extent):
-    """One arrow per cell of a coarse grid (the particle nearest its centre), length ~ speed."""
+    """One arrow per cell of a coarse grid (the particle nearest its centre), length ~ speed; and the
+    speed an arrow one grid cell long stands for."""
     pv = _pyvista()
     speed = np.linalg.norm(velocity, axis=1)
     vmax = float(np.max(speed)) if len(speed) else 0.0
     if not vmax > 0:
-        return None
-    shown = np.array([extent[0], extent[1] * stretch])
-    cell = max(shown) / 30.0
+        return None, None
+    cell = _arrow_cell(extent, stretch)
     lo = pos.min(axis=0)
     disp = (pos - lo) * np.array([1.0, stretch])
     key = np.floor(disp / cell).astype(np.int64)
@@ -266,15 +361,16 @@ def _arrows(pos, velocity, stretch: float, extent):
     pick = order[first]
     pick = pick[speed[pick] > 0.02 * vmax]
     if len(pick) == 0:
-        return None
+        return None, None
     points = np.column_stack([disp[pick] + lo * np.array([1.0, stretch]), np.full(len(pick), 0.01)])
     vec = np.zeros((len(pick), 3))
     vec[:, :2] = velocity[pick]
     cloud = pv.PolyData(points)
     cloud.point_data["v"] = vec
-    return cloud.glyph(orient="v", scale="v", factor=0.9 * cell / vmax, geom=pv.Arrow(tip_length=0.3,
-                                                                                       shaft_radius=0.04,
-                                                                                       tip_radius=0.12))
+    arrows = cloud.glyph(orient="v", scale="v", factor=0.9 * cell / vmax, geom=pv.Arrow(tip_length=0.3,
+                                                                                         shaft_radius=0.04,
+                                                                                         tip_radius=0.12))
+    return arrows, vmax / 0.9
 
 
 # --------------------------------------------------------------------------- a sweep

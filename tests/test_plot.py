@@ -81,3 +81,24 @@ def test_plot_bad_input(args, words, sweep_dir):
 def test_plot_not_a_run_folder(tmp_path):
     result = CliRunner().invoke(main, ["plot", str(tmp_path)])
     assert result.exit_code == 2 and "neither a run folder" in result.stderr
+
+
+def test_animation_and_probe_charts(tmp_path, headless):
+    """`plot --animate` writes a GIF with a frame per output time, and a run with gauges and sections gets
+    gauges.png and sections.png; the plan view has its axes and walls (black pixels along the frame)."""
+    run = tmp_path / "run"
+    result = CliRunner().invoke(main, [
+        "run", "dambreak_channel_sph", "--quiet", "--out", str(run), "--set", "particles.count=600",
+        "--set", "time.end=6", "--set", "time.output_interval=2",
+        "--set", "gauges=[{name: G1, point: [550, 37.5]}, {name: G2, point: [650, 37.5]}]",
+        "--set", "sections=[{name: S1, line: [[600, 0], [600, 75]]}]"])
+    assert result.exit_code == 0, result.output
+    result = CliRunner().invoke(main, ["plot", str(run), "--animate", "--size", "640x400"])
+    assert result.exit_code == 0, result.output
+    for name in ("plan.png", "gauges.png", "sections.png"):
+        _check_png(run / name)
+    with Image.open(run / "animation.gif") as gif:
+        assert gif.format == "GIF" and gif.n_frames == 4 and gif.size == SIZE
+    with Image.open(run / "plan.png") as img:
+        pixels = np.asarray(img.convert("RGB"), dtype=float)
+    assert np.mean(np.all(pixels < 40, axis=2)) > 0.002        # the walls and the axes are drawn in black
