@@ -188,6 +188,16 @@ def check(case, method, overrides):
                                             if c.time.output_interval is not None else
                                             f"(at t = {_list_times(times)} s)"))]
     rows.append((c.method, prepared.method.describe()))
+    for edge in c.domain.open_edges:   # which edge is which: the numbering is the case file's
+        a, b = (c.domain.vertices[0], c.domain.vertices[1]) if c.dim == 1 else \
+            (c.domain.edges()[edge.index][0], c.domain.edges()[edge.index][1])
+        where = f"x = {c.domain.vertices[edge.index, 0]:g}" if c.dim == 1 else \
+            f"({a[0]:g}, {a[1]:g}) to ({b[0]:g}, {b[1]:g})"
+        rows.append((edge.name, f"{edge.kind}, {where}"))
+    probes = c.probes
+    if not probes.empty:
+        rows.append(("probes", f"{len(probes.gauges)} gauges, {len(probes.sections)} sections"
+                     + (f", envelopes every {probes.envelope.spacing:g} m" if probes.envelope else "")))
     if c.reference is not None:
         rows.append(("reference", c.reference.kind))
     width = max(len(k) for k, _ in rows)
