@@ -264,3 +264,17 @@ def test_script_numerical_failure_exit_1(tmp_path):
     assert "Traceback" not in proc.stderr
     assert proc.stderr.startswith("error: failed: step ") and proc.stderr.count("\n") == 1
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["status"].startswith("failed: ")
+
+
+def test_the_wheel_carries_the_bundled_cases(tmp_path):
+    """A built wheel holds every bundled case as package data (`shallowsim cases` from a pip install lists
+    them and runs them by name from any folder; checked by hand in a fresh venv: exit 0)."""
+    import zipfile
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(root)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    wheel = next(tmp_path.glob("shallowsim-*.whl"))
+    names = set(zipfile.ZipFile(wheel).namelist())
+    bundled = {f"shallowsim/cases/{p.name}" for p in (root / "shallowsim" / "cases").glob("*.yaml")}
+    assert bundled and bundled <= names
