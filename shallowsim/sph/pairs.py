@@ -289,34 +289,13 @@ def _moment_solve(dim, bxx, bxy, byx, byy, px, py):
 
 
 @njit(cache=True, parallel=True)
-def sample_depth(points, pos, mass, depth, smoothing, offsets, nbr, dim, kind, support, shift, norm, out):
-    """Shepard interpolation of the particle depths at arbitrary points.
-
-    h(p) = sum_j V_j h_j W(p - x_j, l_j) / sum_j V_j W(p - x_j, l_j), V_j = m_j / h_j:
-    exact for a uniform depth and free of the spikes that the raw scatter sum
-    sum_j m_j W shows where neighbouring smoothing lengths differ. Zero where no
-    particle reaches (dry).
-    """
-    for p in prange(points.shape[0]):
-        px, py = points[p, 0], points[p, 1]
-        num = 0.0
-        den = 0.0
-        for k in range(offsets[p], offsets[p + 1]):
-            j = nbr[k]
-            dx = px - pos[j, 0]
-            dy = py - pos[j, 1]
-            lj = smoothing[j]
-            f, _ = kernel_q2(kind, (dx * dx + dy * dy) / (lj * lj), dim, support, shift)
-            w = mass[j] / depth[j] * norm * f / ipow(lj, dim)
-            num += w * depth[j]
-            den += w
-        out[p] = num / den if den > 0 else 0.0
-
-
-@njit(cache=True, parallel=True)
 def sample_values(points, pos, mass, depth, smoothing, values, offsets, nbr, dim, kind, support, shift, norm, out):
-    """Shepard interpolation of per-particle values (N, K) at arbitrary points, weights V_j W(p - x_j, l_j)
-    as in `sample_depth`; zero where no particle reaches."""
+    """Shepard interpolation of per-particle values (N, K) at arbitrary points (depth, velocity).
+
+    f(p) = sum_j V_j f_j W(p - x_j, l_j) / sum_j V_j W(p - x_j, l_j), V_j = m_j / h_j: exact for a
+    uniform field and free of the spikes that the raw scatter sum sum_j m_j W shows where neighbouring
+    smoothing lengths differ. Zero where no particle reaches (dry).
+    """
     for p in prange(points.shape[0]):
         px, py = points[p, 0], points[p, 1]
         den = 0.0

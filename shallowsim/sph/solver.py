@@ -340,10 +340,11 @@ class SPHSolver(Method):
         """Depth at arbitrary points by Shepard interpolation of the particle depths (walls by ghosts)."""
         points = np.ascontiguousarray(points, dtype=float)
         work, order, pos, offsets, nbr = self._sampling(state, points)
-        out = np.empty(len(points))
-        pairs.sample_depth(points, pos, work.mass[order], work.depth[order], work.smoothing[order],
-                           offsets, nbr, *self._kernel_args(), out)
-        return out
+        out = np.empty((len(points), 1))
+        depth = work.depth[order]
+        pairs.sample_values(points, pos, work.mass[order], depth, work.smoothing[order],
+                            np.ascontiguousarray(depth[:, None]), offsets, nbr, *self._kernel_args(), out)
+        return out[:, 0]
 
     def sample_velocity(self, state, points: np.ndarray) -> np.ndarray:
         """Velocity at arbitrary points, Shepard-interpolated like the depth (ghosts mirror it at walls)."""
