@@ -9,7 +9,6 @@ exits with status 2.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,8 @@ from .errors import CaseError
 from .geometry import Domain
 from .method import method_names, method_spec
 from .reference import BUMP_FLOWS
-from .validation import (apply_overrides, check_keys, choice, fail, kind_of, load_yaml, mapping, number,
+from .validation import (MAX_COORDINATE, MAX_DISCHARGE, MAX_LEVEL, MAX_PARTICLES, MAX_SPEED, MAX_TIME, MIN_EXTENT,
+                         apply_overrides, check_keys, check_name, choice, fail, input_file, kind_of, load_yaml, mapping, number,
                          points, polygon, vector)
 
 __all__ = ["Case", "CaseError", "TimeSpec", "ParticleSpec", "ReferenceSpec", "REFERENCE_KINDS", "load_case",
@@ -107,9 +107,9 @@ def _parse_time(d: dict) -> TimeSpec:
     t = mapping(d.get("time"), "time") if "time" in d else fail("time", "is required")
     check_keys(t, "time", ("end", "cfl", "dt", "output_interval", "output_times", "integrator",
                             "newmark_beta", "newmark_gamma", "max_steps"))
-    end = number(t, "end", "time", required=True, exclusive_minimum=0)
+    end = number(t, "end", "time", required=True, exclusive_minimum=0, maximum=MAX_TIME)
     cfl = number(t, "cfl", "time", exclusive_minimum=0, maximum=2.0)
-    dt = number(t, "dt", "time", exclusive_minimum=0)
+    dt = number(t, "dt", "time", exclusive_minimum=0, maximum=MAX_TIME)
     if cfl is not None and dt is not None:
         fail("time", "give either cfl or dt, not both")
     if cfl is None and dt is None:
@@ -124,14 +124,14 @@ def _parse_time(d: dict) -> TimeSpec:
             fail("time.output_times", f"times must lie in (0, time.end = {end:g}], got {bad[0]:g}")
         interval = None
     else:
-        interval = number(t, "output_interval", "time", end / 10.0, exclusive_minimum=0)
+        interval = number(t, "output_interval", "time", end / 10.0, exclusive_minimum=0, maximum=MAX_TIME)
         # an interval beyond the end (a shortened run: --set time.end=...) writes the start and the end
         if end / interval > 100000:
             fail("time.output_interval", f"gives {end / interval:.0f} outputs; at most 100000")
     beta = number(t, "newmark_beta", "time", 0.0, minimum=0, maximum=0.5)
     gamma = number(t, "newmark_gamma", "time", 0.5, minimum=0.5, maximum=1.0)
     return TimeSpec(end, cfl, dt, interval, choice(t, "integrator", "time", ("newmark", "euler"), "newmark"),
-                    beta, gamma, number(t, "max_steps", "time", 10_000_000, minimum=1, integer=True),
+                    beta, gamma, number(t, "max_steps", "time", 10_000_000, minimum=1, maximum=1e12, integer=True),
                     output_list)
 
 
@@ -144,9 +144,11 @@ def _parse_domain(d: dict) -> Domain:
               + (f", got {' and '.join(given)}" if given else ""))
     kind = given[0]
     if kind == "interval":
-        a, b = vector(dom["interval"], "domain.interval", 2)
+        a, b = vector(dom["interval"], "domain.interval", 2, MAX_COORDINATE)
         if not b > a:
             fail("domain.interval", f"must be [start, end] with end > start, got [{a:g}, {b:g}]")
+        if b - a < MIN_EXTENT:
+            fail("domain.interval", f"is {b - a:g} m long; a domain must be at least {MIN_EXTENT:g} m")
         domain = Domain.interval(a, b)
     elif kind == "rectangle":
         r = mapping(dom["rectangle"], "domain.rectangle")
@@ -154,13 +156,19 @@ def _parse_domain(d: dict) -> Domain:
         for k in ("x", "y"):
             if k not in r:
                 fail(f"domain.rectangle.{k}", "is required ([min, max])")
-        x0, x1 = vector(r["x"], "domain.rectangle.x", 2)
-        y0, y1 = vector(r["y"], "domain.rectangle.y", 2)
+        x0, x1 = vector(r["x"], "domain.rectangle.x", 2, MAX_COORDINATE)
+        y0, y1 = vector(r["y"], "domain.rectangle.y", 2, MAX_COORDINATE)
         if not (x1 > x0 and y1 > y0):
             fail("domain.rectangle", "needs x = [min, max] and y = [min, max] with max > min")
+        for axis, width in (("x", x1 - x0), ("y", y1 - y0)):
+            if width < MIN_EXTENT:
+                fail(f"domain.rectangle.{axis}", f"is {width:g} m wide; a domain must be at least {MIN_EXTENT:g} m")
         vertices = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     else:
         vertices = polygon(dom["polygon"], "domain.polygon")
+        widths = np.ptp(vertices, axis=0)
+        if widths.min() < MIN_EXTENT:
+            fail("domain.polygon", f"is {widths.min():g} m across; a domain must be at least {MIN_EXTENT:g} m")
     if kind == "interval":
         nedges = 2
     else:
@@ -218,13 +226,18 @@ def _open_edge_settings(item: dict, path: str, edge_kind: str) -> dict:
             if (not isinstance(table, list) or len(table) < 2
                     or not all(isinstance(row, list) and len(row) == 2 for row in table)):
                 fail(f"{path}.hydrograph", "must be a list of at least two [t, q] pairs")
-            hydrograph = np.array([vector(row, f"{path}.hydrograph", 2) for row in table])
+            hydrograph = np.array([vector(row, f"{path}.hydrograph[{k}]", 2) for k, row in enumerate(table)])
             if np.any(np.diff(hydrograph[:, 0]) <= 0):
                 fail(f"{path}.hydrograph", "times must increase")
+            if np.any(np.abs(hydrograph[:, 0]) > MAX_TIME):
+                fail(f"{path}.hydrograph", f"times must lie within +-{MAX_TIME:g} s")
             if np.any(hydrograph[:, 1] < 0):
                 fail(f"{path}.hydrograph", f"discharges must be >= 0, got {hydrograph[:, 1].min():g}")
-        discharge = number(item, "discharge", path, None, minimum=0)
-        depth = number(item, "depth", path, None, exclusive_minimum=0)
+            if np.any(hydrograph[:, 1] > MAX_DISCHARGE):
+                fail(f"{path}.hydrograph", f"discharges must be <= {MAX_DISCHARGE:g} m^2/s, "
+                     f"got {hydrograph[:, 1].max():g}")
+        discharge = number(item, "discharge", path, None, minimum=0, maximum=MAX_DISCHARGE)
+        depth = number(item, "depth", path, None, exclusive_minimum=0, maximum=MAX_LEVEL)
         return {"discharge": discharge, "hydrograph": hydrograph, "depth": depth}
     for key in ("discharge", "hydrograph"):
         if key in item:
@@ -232,7 +245,7 @@ def _open_edge_settings(item: dict, path: str, edge_kind: str) -> dict:
     depth = item.get("depth", "free")
     if depth == "free":
         return {"depth": None}
-    return {"depth": number(item, "depth", path, None, exclusive_minimum=0)}
+    return {"depth": number(item, "depth", path, None, exclusive_minimum=0, maximum=MAX_LEVEL)}
 
 
 def _parse_particles(d: dict, domain: Domain, default_layout: str) -> ParticleSpec:
@@ -243,43 +256,43 @@ def _parse_particles(d: dict, domain: Domain, default_layout: str) -> ParticleSp
         fail("particles", "give exactly one of spacing or count")
     layout = choice(p, "layout", "particles", ("square", "hex", "polar"), default_layout)
     count = None
+    given = "particles.spacing" if has_spacing else "particles.count"   # messages name what the user wrote
     if has_spacing:
-        spacing = number(p, "spacing", "particles", required=True, exclusive_minimum=0)
+        spacing = number(p, "spacing", "particles", required=True, exclusive_minimum=0, maximum=MAX_COORDINATE)
     else:
-        count = number(p, "count", "particles", required=True, minimum=1, integer=True)
+        count = number(p, "count", "particles", required=True, minimum=1, maximum=MAX_PARTICLES, integer=True)
         per_particle = domain.area / count
         if domain.dim == 2 and layout == "hex":
             spacing = math.sqrt(per_particle / (math.sqrt(3) / 2))
         else:
             spacing = per_particle if domain.dim == 1 else math.sqrt(per_particle)
-    estimate = domain.area / (spacing ** domain.dim)
-    if estimate > 2e7:
-        fail("particles.spacing" if has_spacing else "particles.count",
-              f"gives about {estimate:.3g} particles; at most 2e7")
-    if estimate < 1.0:
-        fail("particles.spacing", f"{spacing:g} is larger than the domain")
+    # in logarithms: a spacing of 1e-300 squared underflows to 0
+    log_estimate = math.log10(domain.area) - domain.dim * math.log10(spacing)
+    if log_estimate > math.log10(MAX_PARTICLES):
+        fail(given, f"gives about {10 ** min(log_estimate, 300):.3g} particles; at most {MAX_PARTICLES:g}")
+    if has_spacing and log_estimate < 0:
+        fail("particles.spacing", f"{spacing:g} m is larger than the domain")
+    reach = float(np.max(np.abs(domain.vertices)))
+    if spacing < 1e-9 * reach:   # coordinates keep about 16 digits: leave the lattice at least 7
+        fail(given, f"gives a spacing of {spacing:g} m, too fine for coordinates as large as {reach:g} m "
+             "(move the origin into the domain)")
     center = None
     if "center" in p:
-        center = vector(p["center"], "particles.center", 2)
+        center = vector(p["center"], "particles.center", 2, MAX_COORDINATE)
     return ParticleSpec(spacing, layout, center, count)
 
 
 def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
                  nonnegative=False) -> fields.Field:
     """A scalar field: a number, or {type: constant|profile|bump|raster|dam_break|column|regions, ...}."""
+    lowest = 0.0 if nonnegative else -MAX_LEVEL   # depths are >= 0; bed and surface levels may be negative
+
     def level(d, key, default=None, required=True):
-        v = number(d, key, path, default, required=required and default is None)
-        if nonnegative and v is not None and v < 0:
-            fail(f"{path}.{key}", f"must be >= 0, got {v:g}")
-        return v
+        return number(d, key, path, default, required=required and default is None, minimum=lowest,
+                      maximum=MAX_LEVEL)
 
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        v = float(value)
-        if not math.isfinite(v):
-            fail(path, f"must be finite, got {v}")
-        if nonnegative and v < 0:
-            fail(path, f"must be >= 0, got {v:g}")
-        return fields.Constant(v)
+        return fields.Constant(number({path: value}, path, "", minimum=lowest, maximum=MAX_LEVEL))
     d = mapping(value, path)
     types = ["constant", "dam_break", "column", "regions"] if not allow_raster else \
         ["constant", "profile", "bump", "raster"]
@@ -292,6 +305,9 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
         if "points" not in d:
             fail(f"{path}.points", "is required ([[x, z], ...])")
         pts = points(d["points"], f"{path}.points", 2)
+        if np.any(np.abs(pts[:, 1]) > MAX_LEVEL):
+            k = int(np.argmax(np.abs(pts[:, 1])))
+            fail(f"{path}.points[{k}]", f"level must lie within +-{MAX_LEVEL:g} m, got {pts[k, 1]:g}")
         if np.any(np.diff(pts[:, 0]) <= 0):
             k = int(np.nonzero(np.diff(pts[:, 0]) <= 0)[0][0]) + 1
             fail(f"{path}.points[{k}]", f"x must increase, got {pts[k, 0]:g} after {pts[k - 1, 0]:g}")
@@ -301,12 +317,12 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
         c = d.get("center", 10.0)
         if not isinstance(c, list) and (isinstance(c, bool) or not isinstance(c, (int, float))):
             fail(f"{path}.center", f"must be a number (x) or [x, y], got {kind_of(c)}")
-        center = np.atleast_1d(vector(c, f"{path}.center") if isinstance(c, list) else
-                               number(d, "center", path, 10.0))
+        center = np.atleast_1d(vector(c, f"{path}.center", bound=MAX_COORDINATE) if isinstance(c, list) else
+                               number(d, "center", path, 10.0, minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE))
         if center.size not in (1, 2):
             fail(f"{path}.center", "must be a number (x) or [x, y]")
-        return fields.Bump(center, number(d, "height", path, 0.2),
-                           number(d, "half_width", path, 2.0, exclusive_minimum=0))
+        return fields.Bump(center, number(d, "height", path, 0.2, minimum=-MAX_LEVEL, maximum=MAX_LEVEL),
+                           number(d, "half_width", path, 2.0, exclusive_minimum=0, maximum=MAX_COORDINATE))
     if ftype == "raster":
         check_keys(d, path, ("type", "file"))
         if not isinstance(d.get("file"), str):
@@ -314,37 +330,45 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
         fpath = Path(d["file"])
         if not fpath.is_absolute() and base_dir is not None:
             fpath = base_dir / fpath
-        if not fpath.exists():
-            fail(f"{path}.file", f"no such file: {fpath}")
+        input_file(fpath, f"{path}.file")   # a FIFO would block the read, a device never end
         try:
-            return fields.read_raster(fpath)
+            raster = fields.read_raster(fpath)
         except (ValueError, OSError) as err:
-            fail(f"{path}.file", f"{fpath.name}: {err}")
+            fail(f"{path}.file", f"{fpath.name}: {err.strerror if isinstance(err, OSError) and err.strerror else err}")
         except Exception as err:  # any other failure reading a user's file is still bad input
             fail(f"{path}.file", f"{fpath.name}: cannot read ({type(err).__name__}: {err})")
+        if max(np.max(np.abs(raster.x)), np.max(np.abs(raster.y))) > MAX_COORDINATE:
+            fail(f"{path}.file", f"{fpath.name}: coordinates must lie within +-{MAX_COORDINATE:g} m")
+        if np.max(np.abs(raster.values)) > MAX_LEVEL:
+            fail(f"{path}.file", f"{fpath.name}: levels must lie within +-{MAX_LEVEL:g} m, got "
+                 f"{raster.values.flat[np.argmax(np.abs(raster.values))]:g}")
+        return raster
     if ftype == "dam_break":
         check_keys(d, path, ("type", "position", "direction", "upstream", "downstream", "ramp"))
         raw_dir = d.get("direction", [1.0, 0.0])
         if isinstance(raw_dir, list):
-            direction = vector(raw_dir, f"{path}.direction")
+            direction = vector(raw_dir, f"{path}.direction", bound=MAX_COORDINATE)
         elif isinstance(raw_dir, (int, float)) and not isinstance(raw_dir, bool):
-            direction = np.array([float(number(d, "direction", path)), 0.0])
+            direction = np.array([float(number(d, "direction", path, minimum=-MAX_COORDINATE,
+                                                maximum=MAX_COORDINATE)), 0.0])
         else:
             fail(f"{path}.direction", f"must be [dx, dy] (or a number, the x component), got {kind_of(raw_dir)}")
         if direction.size == 1:
             direction = np.array([direction[0], 0.0])
-        if direction.size != 2 or np.linalg.norm(direction) == 0:
+        if direction.size != 2 or not np.linalg.norm(direction) > 1e-12 * max(1.0, np.max(np.abs(direction))):
             fail(f"{path}.direction", "must be a non-zero [dx, dy] vector")
-        return fields.DamBreak(number(d, "position", path, required=True), level(d, "upstream"),
+        return fields.DamBreak(number(d, "position", path, required=True, minimum=-2 * MAX_COORDINATE,
+                                      maximum=2 * MAX_COORDINATE), level(d, "upstream"),
                                level(d, "downstream"), direction,
-                               number(d, "ramp", path, 0.0, minimum=0))
+                               number(d, "ramp", path, 0.0, minimum=0, maximum=MAX_COORDINATE))
     if ftype == "column":
         check_keys(d, path, ("type", "center", "radius", "inside", "outside", "ramp"))
         if "center" not in d:
             fail(f"{path}.center", "is required ([x, y])")
-        return fields.Column(vector(d["center"], f"{path}.center", 2),
-                             number(d, "radius", path, required=True, exclusive_minimum=0),
-                             level(d, "inside"), level(d, "outside"), number(d, "ramp", path, 0.0, minimum=0))
+        return fields.Column(vector(d["center"], f"{path}.center", 2, MAX_COORDINATE),
+                             number(d, "radius", path, required=True, exclusive_minimum=0, maximum=MAX_COORDINATE),
+                             level(d, "inside"), level(d, "outside"),
+                             number(d, "ramp", path, 0.0, minimum=0, maximum=MAX_COORDINATE))
     # regions
     check_keys(d, path, ("type", "default", "regions"))
     if not isinstance(d.get("regions"), list):
@@ -357,15 +381,8 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
         if "polygon" not in reg:
             fail(f"{rp}.polygon", "is required")
         polys.append(polygon(reg["polygon"], f"{rp}.polygon"))
-        vals.append(_nonneg(reg, "value", rp) if nonnegative else number(reg, "value", rp, required=True))
+        vals.append(number(reg, "value", rp, required=True, minimum=lowest, maximum=MAX_LEVEL))
     return fields.Regions(level(d, "default"), polys, vals)
-
-
-def _nonneg(d, key, path):
-    v = number(d, key, path, required=True)
-    if v < 0:
-        fail(f"{path}.{key}", f"must be >= 0, got {v:g}")
-    return v
 
 
 def _parse_initial(d: dict, dim: int, base_dir) -> fields.InitialState:
@@ -377,9 +394,10 @@ def _parse_initial(d: dict, dim: int, base_dir) -> fields.InitialState:
     surface = _parse_field(ini["free_surface"], "initial.free_surface", base_dir) if "free_surface" in ini else None
     vel = ini.get("velocity", 0.0)
     if isinstance(vel, (int, float)) and not isinstance(vel, bool):
-        velocity = np.array([float(vel), 0.0])
+        velocity = np.array([number({"velocity": vel}, "velocity", "initial", minimum=-MAX_SPEED,
+                                    maximum=MAX_SPEED), 0.0])
     else:
-        velocity = vector(vel, "initial.velocity")
+        velocity = vector(vel, "initial.velocity", bound=MAX_SPEED)
         if velocity.size == 1:
             velocity = np.array([velocity[0], 0.0])
         if velocity.size != 2:
@@ -405,11 +423,12 @@ def _parse_reference(d: dict, initial: fields.InitialState, dim: int) -> Referen
         if not isinstance(dam, fields.DamBreak) and not all(k in r for k in ("position", "upstream")):
             fail("reference", f"{kind} needs initial.depth of type dam_break (or position/upstream/downstream here)")
         params["position"] = number(r, "position", "reference", dam.position if dam is not None and
-                                     isinstance(dam, fields.DamBreak) else None, required=True)
+                                     isinstance(dam, fields.DamBreak) else None, required=True,
+                                     minimum=-2 * MAX_COORDINATE, maximum=2 * MAX_COORDINATE)
         params["upstream"] = number(r, "upstream", "reference", getattr(dam, "upstream", None),
-                                     exclusive_minimum=0, required=True)
+                                     exclusive_minimum=0, maximum=MAX_LEVEL, required=True)
         down_default = getattr(dam, "downstream", 0.0)
-        params["downstream"] = number(r, "downstream", "reference", down_default, minimum=0)
+        params["downstream"] = number(r, "downstream", "reference", down_default, minimum=0, maximum=MAX_LEVEL)
         if kind == "stoker" and not 0 < params["downstream"] < params["upstream"]:
             fail("reference", "stoker needs 0 < downstream < upstream depth (use ritter for a dry bed)")
         if kind == "ritter" and params["downstream"] != 0:
@@ -417,11 +436,13 @@ def _parse_reference(d: dict, initial: fields.InitialState, dim: int) -> Referen
         if isinstance(dam, fields.DamBreak) and dam.direction[1] != 0:
             fail("reference", f"{kind} compares along x: the dam must face the x direction")
         if dim == 2:
-            params["axis_y"] = number(r, "axis_y", "reference", None)
+            params["axis_y"] = number(r, "axis_y", "reference", None, minimum=-MAX_COORDINATE,
+                                      maximum=MAX_COORDINATE)
     if kind == "lake_at_rest":
         surface = initial.free_surface
         default = surface.value if isinstance(surface, fields.Constant) else None
-        params["level"] = number(r, "level", "reference", default, required=True)
+        params["level"] = number(r, "level", "reference", default, required=True, minimum=-MAX_LEVEL,
+                                 maximum=MAX_LEVEL)
     if kind == "radial":
         params.update(_parse_radial_reference(r, initial, dim))
     if kind == "bump":
@@ -439,15 +460,17 @@ def _parse_radial_reference(r: dict, initial: fields.InitialState, dim: int) -> 
     col = initial.depth if isinstance(initial.depth, fields.Column) else None
     if col is None and not all(k in r for k in ("center", "radius", "inside", "outside")):
         fail("reference", "radial needs initial.depth of type column (or center/radius/inside/outside here)")
-    center = vector(r["center"], "reference.center", 2) if "center" in r else np.asarray(col.center, dtype=float)
+    center = (vector(r["center"], "reference.center", 2, MAX_COORDINATE) if "center" in r
+              else np.asarray(col.center, dtype=float))
     out = {"center": [float(v) for v in center],
            "radius": number(r, "radius", "reference", getattr(col, "radius", None), exclusive_minimum=0,
-                             required=True),
+                             maximum=MAX_COORDINATE, required=True),
            "inside": number(r, "inside", "reference", getattr(col, "inside", None), exclusive_minimum=0,
-                             required=True),
+                             maximum=MAX_LEVEL, required=True),
            "outside": number(r, "outside", "reference", getattr(col, "outside", None), exclusive_minimum=0,
-                              required=True),
-           "r_max": number(r, "r_max", "reference", None, exclusive_minimum=0),   # default: farthest corner
+                              maximum=MAX_LEVEL, required=True),
+           # default: the farthest corner
+           "r_max": number(r, "r_max", "reference", None, exclusive_minimum=0, maximum=MAX_COORDINATE),
            "cells": number(r, "cells", "reference", 4000, minimum=100, maximum=1_000_000, integer=True)}
     return out
 
@@ -459,8 +482,10 @@ def _parse_bump_reference(r: dict) -> dict:
     if flow is None and "discharge" not in r:
         fail("reference.discharge", f"is required for bump (or reference.flow: {' | '.join(BUMP_FLOWS)})")
     return {"flow": flow,
-            "discharge": number(r, "discharge", "reference", base.get("discharge"), exclusive_minimum=0),
-            "downstream": number(r, "downstream", "reference", base.get("downstream"), exclusive_minimum=0)}
+            "discharge": number(r, "discharge", "reference", base.get("discharge"), exclusive_minimum=0,
+                                maximum=MAX_DISCHARGE),
+            "downstream": number(r, "downstream", "reference", base.get("downstream"), exclusive_minimum=0,
+                                 maximum=MAX_LEVEL)}
 
 
 # --------------------------------------------------------------------------- entry points
@@ -473,8 +498,7 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     name = data.get("name")
     if name is None:
         fail("name", "is required")
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.\-]+", name):
-        fail("name", f"must be a word of letters, digits, '_', '-' or '.', got {kind_of(name)}")
+    check_name(name)
     description = data.get("description", "")
     if not isinstance(description, str):
         fail("description", f"must be text, got {kind_of(description)}")
@@ -489,7 +513,7 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     initial = _parse_initial(data, domain.dim, base_dir)
     phys = mapping(data.get("physics", {}) or {}, "physics")
     check_keys(phys, "physics", ("g", "manning"))
-    g = number(phys, "g", "physics", 9.81, exclusive_minimum=0)
+    g = number(phys, "g", "physics", 9.81, exclusive_minimum=0, maximum=1000.0)
     manning = number(phys, "manning", "physics", 0.0, minimum=0, maximum=1.0)
     options = {m: method_spec(m).parse(data.get(m), m) for m in methods}
     if "output" in data and data["output"] is not None:
@@ -503,16 +527,39 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     return case
 
 
-def _check_consistency(case: Case) -> None:
-    """Checks that need several sections at once."""
+def probe_points(case: Case, per_axis: int = 256) -> np.ndarray:
+    """Points where the input layer looks at the initial state: a grid over the whole domain (as fine
+    as the lattice when that is coarser) and the features a grid can miss (a column's centre, the
+    regions' vertices and centroids)."""
     lo, hi = case.domain.bounds
-    probe = np.column_stack([np.linspace(lo[0], hi[0], 257), np.full(257, 0.5 * (lo[1] + hi[1]))])
+    if case.dim == 1:
+        n = int(min(max(per_axis, (hi[0] - lo[0]) / case.particles.spacing + 1), 65536))
+        return np.column_stack([np.linspace(lo[0], hi[0], n), np.zeros(n)])
+    n = [int(min(max(per_axis, (hi[k] - lo[k]) / case.particles.spacing + 1), 1024)) for k in (0, 1)]
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n[0]), np.linspace(lo[1], hi[1], n[1]))
+    extra = []
+    for f in (case.initial.depth, case.initial.free_surface):
+        if isinstance(f, fields.Column):
+            extra.append(np.asarray(f.center, dtype=float)[None, :])
+        if isinstance(f, fields.Regions):
+            for poly in f.polygons:
+                extra += [poly, poly.mean(axis=0)[None, :]]
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    pts = np.concatenate([grid] + extra) if extra else grid
+    return pts[case.domain.contains(pts)]
+
+
+def _check_consistency(case: Case) -> None:
+    """Checks that need several sections at once, over the whole domain."""
+    probe = probe_points(case)
     depth = case.initial.depth_at(probe, case.bed)
     key = "initial.depth" if case.initial.depth is not None else "initial.free_surface"
     if not np.all(np.isfinite(depth)):
         fail(key, "gives non-finite depths")
     if np.all(depth <= 0):
-        fail(key, "leaves the whole domain dry (depth 0 everywhere along the centre line)")
+        fail(key, "leaves the whole domain dry (depth 0 everywhere)")
+    if np.max(depth) > MAX_LEVEL:
+        fail(key, f"gives depths up to {np.max(depth):g} m (with the bed); at most {MAX_LEVEL:g}")
     if case.particles.layout == "polar" and case.dim == 1:
         fail("particles.layout", "polar needs a 2D domain")
     if case.dim == 1 and isinstance(case.initial.depth or case.initial.free_surface, (fields.Column, fields.Regions)):

@@ -5,6 +5,7 @@ The classes hold plain, already validated parameters; `case.py` builds them.
 """
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,6 +79,96 @@ class Raster(Field):
         return self._interp(np.column_stack([py, px]))
 
 
+MAX_RASTER_VALUES = 10 ** 8   # 0.8 GB as floats: a DEM beyond this is cut to the domain first
+
+
+def _npz_arrays(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x, y, z of a NumPy archive, their sizes checked from the headers before anything is read."""
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":
+        raise ValueError("not a NumPy .npz archive (it does not start as a zip file does)")
+    try:
+        archive = zipfile.ZipFile(path)
+    except zipfile.BadZipFile as err:
+        raise ValueError(f"not a NumPy .npz archive ({err})") from None
+    with archive:
+        names = {Path(n).stem: n for n in archive.namelist() if n.endswith(".npy")}
+        missing = [k for k in ("x", "y", "z") if k not in names]
+        if missing:
+            raise ValueError(f"missing array(s) {', '.join(missing)} (need x, y, z)")
+        arrays = []
+        for key in ("x", "y", "z"):
+            with archive.open(names[key]) as member:
+                try:
+                    version = np.lib.format.read_magic(member)
+                    shape, _, dtype = _npy_header(member, version)
+                except ValueError as err:
+                    raise ValueError(f"array {key}: not a .npy array ({err})") from None
+                if dtype.hasobject:
+                    raise ValueError(f"array {key} holds Python objects, not numbers")
+                if int(np.prod(shape, dtype=float)) > MAX_RASTER_VALUES:
+                    raise ValueError(f"array {key} has {np.prod(shape, dtype=float):.3g} values; at most "
+                                     f"{MAX_RASTER_VALUES:.0e}")
+            with archive.open(names[key]) as member:
+                arrays.append(np.asarray(np.lib.format.read_array(member, allow_pickle=False), dtype=float))
+    return arrays[0], arrays[1], arrays[2]
+
+
+def _npy_header(member, version):
+    if version == (1, 0):
+        return np.lib.format.read_array_header_1_0(member)
+    if version == (2, 0):
+        return np.lib.format.read_array_header_2_0(member)
+    raise ValueError(f"unknown .npy version {version}")
+
+
+def _esri_grid(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    header = {}
+    with open(path) as fh:
+        lines = fh.readlines()
+    k = 0
+    # header lines start with a key (letters and underscores: NODATA_value), data lines with a number
+    while k < len(lines) and lines[k].split() and lines[k].split()[0].replace("_", "").isalpha():
+        parts = lines[k].split()
+        if len(parts) < 2:
+            raise ValueError(f"ESRI grid header line {k + 1} has no value")
+        try:
+            header[parts[0].lower()] = float(parts[1])
+        except ValueError:
+            raise ValueError(f"ESRI grid header line {k + 1}: {parts[1][:20]!r} is not a number") from None
+        k += 1
+    for key in ("ncols", "nrows", "cellsize"):
+        if key not in header:
+            raise ValueError(f"ESRI grid header lacks {key}")
+    for key, value in header.items():
+        if not np.isfinite(value):
+            raise ValueError(f"ESRI grid header: {key} is {value}")
+    ncols, nrows, cs = header["ncols"], header["nrows"], header["cellsize"]
+    if not (ncols >= 2 and nrows >= 2 and float(ncols).is_integer() and float(nrows).is_integer()):
+        raise ValueError(f"ESRI grid header: ncols and nrows must be whole numbers >= 2, got {ncols:g} x {nrows:g}")
+    if ncols * nrows > MAX_RASTER_VALUES:
+        raise ValueError(f"ESRI grid of {ncols * nrows:.3g} values; at most {MAX_RASTER_VALUES:.0e}")
+    if not cs > 0:
+        raise ValueError(f"ESRI grid header: cellsize must be > 0, got {cs:g}")
+    ncols, nrows = int(ncols), int(nrows)
+    try:
+        grid = np.array(" ".join(lines[k:]).split(), dtype=float)
+    except ValueError as err:
+        raise ValueError(f"ESRI grid values: {err}") from None
+    if grid.size != ncols * nrows:
+        raise ValueError(f"ESRI grid has {grid.size} values, header says {nrows} x {ncols}")
+    grid = grid.reshape(nrows, ncols)[::-1]  # file rows run north to south
+    if "xllcenter" in header:
+        x0, y0 = header["xllcenter"], header.get("yllcenter", 0.0)
+    else:
+        x0, y0 = header.get("xllcorner", 0.0) + cs / 2, header.get("yllcorner", 0.0) + cs / 2
+    nodata = header.get("nodata_value")
+    if nodata is not None and np.any(grid == nodata):
+        raise ValueError("ESRI grid contains NODATA cells; fill them before use")
+    return x0 + cs * np.arange(ncols), y0 + cs * np.arange(nrows), grid
+
+
 def read_raster(path: Path) -> Raster:
     """Read an ESRI ASCII grid (.asc) or a NumPy archive (.npz with arrays x, y, z[ny, nx]).
 
@@ -85,47 +176,20 @@ def read_raster(path: Path) -> Raster:
     """
     path = Path(path)
     if path.suffix.lower() == ".npz":
-        with np.load(path) as data:
-            missing = [k for k in ("x", "y", "z") if k not in data]
-            if missing:
-                raise ValueError(f"missing array(s) {', '.join(missing)} (need x, y, z)")
-            x, y, z = (np.asarray(data[k], dtype=float) for k in ("x", "y", "z"))
+        x, y, z = _npz_arrays(path)
     elif path.suffix.lower() == ".asc":
-        header = {}
-        with open(path) as fh:
-            lines = fh.readlines()
-        k = 0
-        # header lines start with a key (letters and underscores: NODATA_value), data lines with a number
-        while k < len(lines) and lines[k].split() and lines[k].split()[0].replace("_", "").isalpha():
-            key, val = lines[k].split()[:2]
-            header[key.lower()] = float(val)
-            k += 1
-        for key in ("ncols", "nrows", "cellsize"):
-            if key not in header:
-                raise ValueError(f"ESRI grid header lacks {key}")
-        ncols, nrows, cs = int(header["ncols"]), int(header["nrows"]), header["cellsize"]
-        grid = np.array(" ".join(lines[k:]).split(), dtype=float)
-        if grid.size != ncols * nrows:
-            raise ValueError(f"ESRI grid has {grid.size} values, header says {nrows} x {ncols}")
-        grid = grid.reshape(nrows, ncols)[::-1]  # file rows run north to south
-        if "xllcenter" in header:
-            x0, y0 = header["xllcenter"], header["yllcenter"]
-        else:
-            x0, y0 = header.get("xllcorner", 0.0) + cs / 2, header.get("yllcorner", 0.0) + cs / 2
-        nodata = header.get("nodata_value")
-        if nodata is not None and np.any(grid == nodata):
-            raise ValueError("ESRI grid contains NODATA cells; fill them before use")
-        x = x0 + cs * np.arange(ncols)
-        y = y0 + cs * np.arange(nrows)
-        z = grid
+        try:
+            x, y, z = _esri_grid(path)
+        except UnicodeDecodeError as err:
+            raise ValueError(f"not a text file (byte {err.start} is not UTF-8)") from None
     else:
         raise ValueError("raster files must be .asc (ESRI ASCII grid) or .npz (x, y, z)")
     if x.ndim != 1 or y.ndim != 1 or z.shape != (len(y), len(x)):
         raise ValueError(f"z must have shape (len(y), len(x)) = ({len(y)}, {len(x)}), got {z.shape}")
     if len(x) < 2 or len(y) < 2 or np.any(np.diff(x) <= 0) or np.any(np.diff(y) <= 0):
         raise ValueError("x and y must be increasing with at least two values each")
-    if not np.all(np.isfinite(z)):
-        raise ValueError("z contains non-finite values")
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise ValueError("x, y or z contains non-finite values")
     return Raster(x, y, z)
 
 

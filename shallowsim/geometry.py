@@ -41,35 +41,64 @@ def polygon_centroid(vertices: np.ndarray) -> tuple[float, np.ndarray]:
     return abs(a), np.array([cx, cy])
 
 
-def _segments_cross(p1, p2, p3, p4) -> bool:
-    """True when the closed segments p1p2 and p3p4 share a point."""
-    def orient(a, b, c):
-        v = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-        scale = max(abs(b[0] - a[0]) + abs(b[1] - a[1]), abs(c[0] - a[0]) + abs(c[1] - a[1]), 1e-300)
-        return 0 if abs(v) <= 1e-12 * scale * scale else (1 if v > 0 else -1)
+@njit(cache=True)
+def _orientation(ax, ay, bx, by, cx, cy) -> int:
+    """Sign of the turn a -> b -> c (0 within round-off of collinear)."""
+    v = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    scale = max(abs(bx - ax) + abs(by - ay), abs(cx - ax) + abs(cy - ay), 1e-300)
+    if abs(v) <= 1e-12 * scale * scale:
+        return 0
+    return 1 if v > 0 else -1
 
-    def on_segment(a, b, c):
-        return min(a[0], b[0]) - 1e-12 <= c[0] <= max(a[0], b[0]) + 1e-12 and \
-            min(a[1], b[1]) - 1e-12 <= c[1] <= max(a[1], b[1]) + 1e-12
 
-    o1, o2, o3, o4 = orient(p1, p2, p3), orient(p1, p2, p4), orient(p3, p4, p1), orient(p3, p4, p2)
+@njit(cache=True)
+def _within_box(ax, ay, bx, by, cx, cy) -> bool:
+    return (min(ax, bx) - 1e-12 <= cx <= max(ax, bx) + 1e-12) and (min(ay, by) - 1e-12 <= cy <= max(ay, by) + 1e-12)
+
+
+@njit(cache=True)
+def _segments_cross(p, q, r, s) -> bool:
+    """True when the closed segments pq and rs share a point."""
+    o1 = _orientation(p[0], p[1], q[0], q[1], r[0], r[1])
+    o2 = _orientation(p[0], p[1], q[0], q[1], s[0], s[1])
+    o3 = _orientation(r[0], r[1], s[0], s[1], p[0], p[1])
+    o4 = _orientation(r[0], r[1], s[0], s[1], q[0], q[1])
     if o1 != o2 and o3 != o4:
         return True
-    return (o1 == 0 and on_segment(p1, p2, p3)) or (o2 == 0 and on_segment(p1, p2, p4)) or \
-        (o3 == 0 and on_segment(p3, p4, p1)) or (o4 == 0 and on_segment(p3, p4, p2))
+    return ((o1 == 0 and _within_box(p[0], p[1], q[0], q[1], r[0], r[1]))
+            or (o2 == 0 and _within_box(p[0], p[1], q[0], q[1], s[0], s[1]))
+            or (o3 == 0 and _within_box(r[0], r[1], s[0], s[1], p[0], p[1]))
+            or (o4 == 0 and _within_box(r[0], r[1], s[0], s[1], q[0], q[1])))
+
+
+@njit(cache=True)
+def _first_crossing(vertices, ends, order, low, high):
+    """Sweep the edges in order of their smallest x, testing each against the later ones whose x
+    range reaches it; (i, j) of the first touching non-adjacent pair found, (-1, -1) when none."""
+    m = len(vertices)
+    for k in range(m):
+        i = order[k]
+        for kk in range(k + 1, m):
+            j = order[kk]
+            if low[j] > high[i]:
+                break
+            gap = abs(j - i)
+            if gap == 1 or gap == m - 1:   # neighbours share a vertex
+                continue
+            if _segments_cross(vertices[i], ends[i], vertices[j], ends[j]):
+                return min(i, j), max(i, j)
+    return -1, -1
 
 
 def self_intersection(vertices: np.ndarray) -> tuple[int, int] | None:
-    """First pair of non-adjacent edges that touch, or None for a simple polygon."""
-    m = len(vertices)
-    for i in range(m):
-        a, b = vertices[i], vertices[(i + 1) % m]
-        for j in range(i + 1, m):
-            if j == i or (j + 1) % m == i or (i + 1) % m == j:
-                continue
-            if _segments_cross(a, b, vertices[j], vertices[(j + 1) % m]):
-                return i, j
-    return None
+    """A pair (i, j), i < j, of non-adjacent edges that touch, or None for a simple polygon
+    (a sweep over x: a polygon of 1e4 vertices takes milliseconds)."""
+    vertices = np.ascontiguousarray(vertices, dtype=float)
+    ends = np.ascontiguousarray(_next(vertices))
+    low = np.minimum(vertices[:, 0], ends[:, 0]) - 1e-12
+    high = np.maximum(vertices[:, 0], ends[:, 0]) + 1e-12
+    i, j = _first_crossing(vertices, ends, np.argsort(low, kind="stable"), low, high)
+    return None if i < 0 else (int(i), int(j))
 
 
 @njit(cache=True)

@@ -14,6 +14,7 @@ import dataclasses
 import difflib
 import math
 import re
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -39,11 +40,14 @@ def kind_of(value) -> str:
         return "nothing"
     if isinstance(value, bool):
         return f"a boolean ({value})"
+    if isinstance(value, HugeNumber):
+        return f"a number of {value.digits} digits"
+    if isinstance(value, int) and abs(value) >= 10 ** 15:
+        return f"a number of {len(str(abs(value))) if abs(value) < 10 ** 4000 else 'thousands of'} digits"
     if isinstance(value, (int, float)):
         return f"a number ({value})"
     if isinstance(value, str):
-        text = one_line(value)
-        return f"the text '{text if len(text) <= 40 else text[:37] + '...'}'"
+        return f"the text {shown(value)}"
     if isinstance(value, list):
         return "a list"
     if isinstance(value, dict):
@@ -71,6 +75,18 @@ def check_keys(d: dict, path: str, allowed, what: str = "key") -> None:
             fail(f"{path}.{key}" if path else str(key), f"unknown {what}{hint}")
 
 
+# --------------------------------------------------------------------------- sane ranges
+# Every number of a case is checked against these before anything is computed: beyond them a value
+# is a slip of the keyboard, and the arithmetic downstream (areas, squares, counts) overflows.
+MAX_COORDINATE = 1e8    # m: any x or y (UTM northings reach 1e7 m)
+MIN_EXTENT = 1e-3       # m: the smallest domain (a laboratory flume is centimetres across)
+MAX_LEVEL = 1e5         # m: depths, bed and free-surface levels (the deepest ocean is 1.1e4 m)
+MAX_SPEED = 1e4         # m/s: velocities (a dam break 1e4 m deep runs at 600 m/s)
+MAX_TIME = 1e10         # s: end, step and output times (three centuries)
+MAX_DISCHARGE = 1e7     # m^2/s per unit width of an edge
+MAX_PARTICLES = 2e7     # particles or nodes of one run
+
+
 # --------------------------------------------------------------------------- values
 def mapping(value, path: str) -> dict:
     if not isinstance(value, dict):
@@ -89,10 +105,12 @@ def number(d: dict, key: str, path: str, default=None, *, required=False, minimu
     v = d[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         fail(full, f"must be a number, got {kind_of(v)}")
-    if integer and not float(v).is_integer():
-        fail(full, f"must be a whole number, got {v}")
+    if isinstance(v, HugeNumber) or (isinstance(v, int) and abs(v) > 1e300):
+        fail(full, f"is too large ({kind_of(v)})")
     if not math.isfinite(v):
         fail(full, f"must be finite, got {v}")
+    if integer and not float(v).is_integer():
+        fail(full, f"must be a whole number, got {v}")
     if minimum is not None and v < minimum:
         fail(full, f"must be >= {minimum:g}, got {v:g}")
     if exclusive_minimum is not None and v <= exclusive_minimum:
@@ -100,6 +118,20 @@ def number(d: dict, key: str, path: str, default=None, *, required=False, minimu
     if maximum is not None and v > maximum:
         fail(full, f"must be <= {maximum:g}, got {v:g}")
     return int(v) if integer else float(v)
+
+
+MAX_NAME = 100   # characters: a case name names its folder and files (<name>_00000.vtu...)
+
+
+def check_name(name, key: str = "name") -> str:
+    """A case name is a safe file name: letters, digits, '_', '-', '.', not hidden, not '.' or '..'."""
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.\-]+", name):
+        fail(key, f"must be a word of letters, digits, '_', '-' or '.', got {kind_of(name)}")
+    if name[0] in ".-":
+        fail(key, f"must not start with '{name[0]}' (it names the output files and folder), got {shown(name)}")
+    if len(name) > MAX_NAME:
+        fail(key, f"is {len(name)} characters long; at most {MAX_NAME} (it names the output files)")
+    return name
 
 
 def choice(d: dict, key: str, path: str, choices, default=None, *, required=False) -> str:
@@ -124,24 +156,33 @@ def boolean(d: dict, key: str, path: str, default: bool) -> bool:
     return d[key]
 
 
-def vector(value, path: str, length: int | None = None) -> np.ndarray:
+def vector(value, path: str, length: int | None = None, bound: float | None = None) -> np.ndarray:
+    """A list of finite numbers (of `length`), each within +-`bound` when given."""
     if isinstance(value, bool) or not isinstance(value, (list, tuple)):
         fail(path, f"must be a list of numbers, got {kind_of(value)}")
     for k, x in enumerate(value):
         if isinstance(x, bool) or not isinstance(x, (int, float)):
             fail(path, f"must be a list of numbers, got {kind_of(x)} at position {k}")
+        if isinstance(x, HugeNumber) or (isinstance(x, int) and abs(x) > 1e300):
+            fail(path, f"position {k} is too large ({kind_of(x)})")
     if length is not None and len(value) != length:
         fail(path, f"must have {length} numbers, got {len(value)}")
     arr = np.asarray(value, dtype=float)
     if not np.all(np.isfinite(arr)):
         fail(path, "must contain finite numbers")
+    if bound is not None and arr.size and np.max(np.abs(arr)) > bound:
+        k = int(np.argmax(np.abs(arr)))
+        fail(path, f"must lie within +-{bound:g}, got {arr[k]:g} at position {k}")
     return arr
 
 
-def points(value, path: str, min_points: int) -> np.ndarray:
+def points(value, path: str, min_points: int, bound: float = MAX_COORDINATE) -> np.ndarray:
+    """A list of at least `min_points` [x, y] pairs, coordinates within +-`bound`."""
     if not isinstance(value, list) or not value:
         fail(path, f"must be a list of [x, y] pairs, got {kind_of(value)}")
-    rows = [vector(p, f"{path}[{k}]", 2) for k, p in enumerate(value)]
+    if len(value) > MAX_VALUES:
+        fail(path, f"has {len(value)} points; at most {MAX_VALUES}")
+    rows = [vector(p, f"{path}[{k}]", 2, bound) for k, p in enumerate(value)]
     if len(rows) < min_points:
         fail(path, f"needs at least {min_points} points, got {len(rows)}")
     return np.array(rows)
@@ -243,42 +284,183 @@ def parse_options(cls, section, path: str, presets: dict | None = None):
 
 
 # --------------------------------------------------------------------------- YAML
+MAX_FILE_BYTES = 16 * 2 ** 20   # a case or sweep file; the largest bundled one is 2 KB
+MAX_NESTING = 32                # mappings and lists inside each other (the bundled cases use 5)
+MAX_VALUES = 200_000            # values in one document once its aliases are expanded
+
+
+class HugeNumber(float):
+    """A YAML integer too large for a float: +-inf that remembers how many digits it had, so the
+    message names it (`time.end: is too large (a number of 400 digits)`) instead of overflowing."""
+
+    digits: int = 0
+
+    def __new__(cls, sign: int, digits: int):
+        value = super().__new__(cls, sign * math.inf)
+        value.digits = digits
+        return value
+
+
+class YAMLLimit(yaml.YAMLError):
+    """A document beyond the bounds above, or a key given twice: a message and the line it is at."""
+
+    def __init__(self, message: str, mark=None):
+        super().__init__(message)
+        self.problem, self.problem_mark = message, mark
+
+
 class _Loader(yaml.SafeLoader):
-    """PyYAML's safe loader, also reading 1e-3 / 2E5 / 1.0e3 as numbers (YAML 1.2), not as text."""
+    """PyYAML's safe loader, bounded: nesting depth, integers that overflow a float, keys given twice
+    (checked when the document is composed, with both lines); also reading 1e-3 / 2E5 / 1.0e3 as
+    numbers (YAML 1.2), not as text."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self.depth = 0
+
+    def compose_node(self, parent, index):
+        # the composer recurses per level: bound it before Python's own recursion limit is reached
+        self.depth += 1
+        try:
+            if self.depth > MAX_NESTING:
+                raise YAMLLimit(f"nested more than {MAX_NESTING} levels deep", self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+
+    def construct_yaml_int(self, node):
+        text = str(node.value).replace("_", "").lstrip("+-")
+        if len(text) > 300 and text.isdigit():    # int() of 4300+ digits raises; 309+ overflow a float
+            return HugeNumber(-1 if str(node.value).startswith("-") else 1, len(text))
+        value = super().construct_yaml_int(node)
+        if abs(value) > 1e300:   # hexadecimal, octal or sexagesimal: as large
+            return HugeNumber(1 if value > 0 else -1, len(text))
+        return value
 
 
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^(?:[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+|[-+]?\.[0-9][0-9_]*[eE][-+]?[0-9]+)$"),
     list("-+.0123456789"))
+_Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
+
+
+def _check_document(root) -> None:
+    """Keys given twice (both lines named) and the size of the document once aliases are expanded
+    (an alias bomb is small on disk and exponential in memory when copied)."""
+    sizes: dict[int, int] = {}
+    visiting: set[int] = set()
+
+    def size(node, path: str) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in visiting:
+            raise YAMLLimit(f"{path or 'the document'}: an alias refers to the value that contains it",
+                            node.start_mark)
+        visiting.add(key)
+        total = 1
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, value_node in node.value:
+                if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+                    name = key_node.value
+                    where = f"{path}.{name}" if path else str(name)
+                    if name in seen:
+                        raise YAMLLimit(f"{where}: given twice, at line {seen[name] + 1} and line "
+                                        f"{key_node.start_mark.line + 1}", key_node.start_mark)
+                    seen[name] = key_node.start_mark.line
+                else:
+                    where = path
+                total += size(key_node, where) + size(value_node, where)
+        elif isinstance(node, yaml.SequenceNode):
+            for k, item in enumerate(node.value):
+                total += size(item, f"{path}[{k}]")
+        visiting.discard(key)
+        sizes[key] = total
+        if total > MAX_VALUES:
+            raise YAMLLimit(f"{path or 'the document'}: holds more than {MAX_VALUES} values once its aliases are "
+                            "expanded", node.start_mark)
+        return total
+
+    size(root, "")
 
 
 def parse_yaml(text: str):
-    """YAML text to plain data with the safe loader (no tags that build objects)."""
-    return yaml.load(text, Loader=_Loader)
+    """YAML text to plain data with the bounded safe loader (no tags that build objects).
+
+    Raises yaml.YAMLError (YAMLLimit for the bounds) on anything it will not read."""
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_document(node)
+        return loader.construct_document(node)
+    except (ValueError, OverflowError, RecursionError, TypeError) as err:  # a scalar PyYAML cannot build
+        raise YAMLLimit(f"cannot read a value ({type(err).__name__}: {one_line(err)[:80]})") from None
+    finally:
+        loader.dispose()
+
+
+def yaml_problem(err: yaml.YAMLError) -> str:
+    """The one-line reason of a YAML error, with its line and column."""
+    mark = getattr(err, "problem_mark", None)
+    if isinstance(err, YAMLLimit):   # the file is YAML, beyond what a case may hold
+        return one_line(err.problem + (f" (line {mark.line + 1})" if mark is not None and "line" not in err.problem
+                                       else ""))
+    where = f"at line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+    problem = getattr(err, "problem", None) or "invalid YAML"
+    context, cmark = getattr(err, "context", None), getattr(err, "context_mark", None)
+    if context and cmark is not None and mark is not None and cmark.line != mark.line:
+        problem += f" ({context} opened at line {cmark.line + 1}, column {cmark.column + 1})"
+    return one_line(f"{where}{problem}")
+
+
+def input_file(path: Path, key: str, what: str = "file") -> Path:
+    """`path` must be a regular file (not a FIFO that blocks, a device that never ends, a folder)."""
+    path = Path(path)
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        fail(key, f"no such {what}: {path}")
+    except OSError as err:
+        fail(key, f"{path}: cannot read ({err.strerror})")
+    if not stat.S_ISREG(info.st_mode):
+        kind = ("a folder" if stat.S_ISDIR(info.st_mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(info.st_mode)
+                else "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else
+                "a socket" if stat.S_ISSOCK(info.st_mode) else "not a regular file")
+        fail(key, f"{path}: must be a regular file, got {kind}")
+    return path
 
 
 def load_yaml(path: Path) -> dict:
     """Read a case or sweep file into a mapping; unreadable or non-YAML files are CaseErrors."""
     path = Path(path)
     try:
-        text = path.read_text()
+        info = path.stat()
     except FileNotFoundError:
         raise CaseError(f"{path}: no such case file") from None
+    except OSError as err:
+        raise CaseError(f"{path}: cannot read ({err.strerror})") from None
+    if not stat.S_ISREG(info.st_mode):
+        kind = "a folder" if stat.S_ISDIR(info.st_mode) else "a FIFO, device or socket"
+        raise CaseError(f"{path}: a case file must be a regular file, got {kind}")
+    if info.st_size > MAX_FILE_BYTES:
+        raise CaseError(f"{path}: {info.st_size / 2 ** 20:.0f} MB is too large for a case file "
+                        f"(at most {MAX_FILE_BYTES // 2 ** 20} MB)")
+    try:
+        text = path.read_text()
     except OSError as err:
         raise CaseError(f"{path}: cannot read ({err.strerror})") from None
     except UnicodeDecodeError as err:
         raise CaseError(f"{path}: not a text file (byte {err.start} is not UTF-8)") from None
     try:
         data = parse_yaml(text)
+    except YAMLLimit as err:
+        raise CaseError(f"{path.name}: {yaml_problem(err)}") from None
     except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(err, "problem", None) or "invalid YAML"
-        context, cmark = getattr(err, "context", None), getattr(err, "context_mark", None)
-        if context and cmark is not None and mark is not None and cmark.line != mark.line:
-            problem += f" ({context} opened at line {cmark.line + 1}, column {cmark.column + 1})"
-        raise CaseError(one_line(f"{path.name}: not valid YAML{where}: {problem}")) from None
+        raise CaseError(one_line(f"{path.name}: not valid YAML {yaml_problem(err)}")) from None
     if not isinstance(data, dict):
         raise CaseError(f"{path.name}: a case file must be a YAML mapping, got {kind_of(data)}")
     return data
@@ -319,21 +501,29 @@ def apply_overrides(data: dict, overrides) -> dict:
 
 def _dotted(key) -> str:
     if not isinstance(key, str) or not DOTTED_KEY.fullmatch(key):
-        raise CaseError(one_line(f"override {key!r}: KEY must be a dotted path like particles.spacing"))
+        raise CaseError(f"override {shown(repr(key))}: KEY must be a dotted path like particles.spacing")
     return key
 
 
+def shown(text: str, limit: int = 40) -> str:
+    """User text quoted in a message: one line, long text cut."""
+    text = one_line(text)
+    return f"'{text if len(text) <= limit else text[:limit - 3] + '...'}'"
+
+
 def _split_override(item: str) -> tuple[str, Any]:
-    if "=" not in item:
-        raise CaseError(one_line(f"--set {item}: expected KEY=VALUE (e.g. --set time.end=10)"))
+    if not isinstance(item, str) or "=" not in item:
+        raise CaseError(f"--set: expected KEY=VALUE, got {shown(str(item))} (e.g. --set time.end=10)")
     key, text = item.split("=", 1)
     key = key.strip()
     if not DOTTED_KEY.fullmatch(key):
-        raise CaseError(one_line(f"--set {item}: KEY must be a dotted path like particles.spacing"))
+        raise CaseError(f"--set: KEY must be a dotted path like particles.spacing, got {shown(key)}")
     try:
         value = parse_yaml(text) if text.strip() else None
+    except YAMLLimit as err:
+        raise CaseError(f"--set {key}: {yaml_problem(err)}") from None
     except yaml.YAMLError:
-        raise CaseError(one_line(f"--set {key}: value '{text}' is not valid YAML")) from None
+        raise CaseError(f"--set {key}: value {shown(text)} is not valid YAML") from None
     return key, value
 
 

@@ -520,7 +520,7 @@ def test_unreadable_case_files(tmp_path):
         load_case(tmp_path / "missing.yaml")
     with pytest.raises(CaseError, match="not a text file"):
         load_case(write(tmp_path, b"\xff\xfe\x00\x01name: x\n"))
-    with pytest.raises(CaseError, match="cannot read"):
+    with pytest.raises(CaseError, match="must be a regular file, got a folder"):
         load_case(tmp_path)
 
 
@@ -605,9 +605,9 @@ def test_set_does_not_change_its_input():
 
 
 @pytest.mark.parametrize("item, pattern", [
-    ("foo", r"^--set foo: expected KEY=VALUE"),
-    ("time..end=1", r"^--set time\.\.end=1: KEY must be a dotted path"),
-    ("=3", r"^--set =3: KEY must be a dotted path"),
+    ("foo", r"^--set: expected KEY=VALUE, got 'foo'"),
+    ("time..end=1", r"^--set: KEY must be a dotted path like particles.spacing, got 'time\.\.end'"),
+    ("=3", r"^--set: KEY must be a dotted path like particles.spacing, got ''"),
     ("time.end[0]=1", r"KEY must be a dotted path"),
     ("name.first=x", r"^--set name\.first: name is not a mapping"),
     ("time.end=[1, 2", r"^--set time\.end: value '\[1, 2' is not valid YAML"),

@@ -105,7 +105,7 @@ def test_unknown_set_key(runner):
 
 
 def test_malformed_set(runner):
-    assert_bad_input(invoke(runner, "check", "dambreak_1d_sph", "--set", "foo"), "--set foo: expected KEY=VALUE")
+    assert_bad_input(invoke(runner, "check", "dambreak_1d_sph", "--set", "foo"), "--set: expected KEY=VALUE, got 'foo'")
     assert_bad_input(invoke(runner, "check", "dambreak_1d_sph", "--set", "time.end=ten"),
                      "time.end: must be a number, got the text 'ten'")
 
