@@ -19,6 +19,7 @@ import numba
 
 from . import simulation
 from .case import Case, load_case
+from .interrupts import stop_on_signals
 from .simulation import Prepared, first_dt
 from .state import ParticleState
 from .summary import RunSummary
@@ -54,14 +55,15 @@ def prepare(case: Case | str | Path) -> Prepared:
 
 
 def run(case: Case | Prepared | str | Path, out: str | Path | None = None, *, threads: int | None = None,
-        on_progress=None) -> RunResult:
+        on_progress=None, on_warning=None) -> RunResult:
     """Run a case (a Case, a prepared one, a file or a bundled case's name) to its end time. With
-    `out`, the time series and summary.json go to that folder (created); with `out=None` the run
-    stays in memory. `on_progress(t, end, step, dt)` is called after every step."""
+    `out`, the time series and summary.json go to that folder (created and locked for the run: a
+    folder another live run writes into raises FolderBusy, a CaseError); with `out=None` the run
+    stays in memory. `on_progress(t, end, step, dt)` is called after every step, `on_warning(message)`
+    when the run monitor warns (slow progress, a falling time step). Ctrl-C (SIGINT) and SIGTERM end
+    the run after the step in progress: the summary's status is then "interrupted"."""
     out_dir = Path(out) if out is not None else None
-    if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    with numba_threads(threads):
+    with numba_threads(threads), stop_on_signals():   # a signal while seeding stops the run before its first step
         prepared = case if isinstance(case, Prepared) else prepare(case)
-        summary = simulation.run(prepared, out_dir, on_progress=on_progress)
+        summary = simulation.run(prepared, out_dir, on_progress=on_progress, on_warning=on_warning)
     return RunResult(summary, prepared.state, prepared.case, out_dir)

@@ -20,14 +20,16 @@ from .catalog import resolve
 from .boundaries import OpenEdge
 from .errors import CaseError
 from .geometry import Domain
+from .machine import available_memory
 from .method import method_names, method_spec
+from .monitor import ChecksSpec
 from .reference import BUMP_FLOWS
 from .validation import (MAX_COORDINATE, MAX_DISCHARGE, MAX_LEVEL, MAX_PARTICLES, MAX_SPEED, MAX_TIME, MIN_EXTENT,
                          apply_overrides, check_keys, check_name, choice, fail, input_file, kind_of, load_yaml, mapping, number,
                          points, polygon, vector)
 
-__all__ = ["Case", "CaseError", "TimeSpec", "ParticleSpec", "ReferenceSpec", "REFERENCE_KINDS", "load_case",
-           "parse_case", "apply_overrides", "load_yaml"]
+__all__ = ["Case", "CaseError", "TimeSpec", "ParticleSpec", "ReferenceSpec", "REFERENCE_KINDS", "MemoryEstimate",
+           "load_case", "parse_case", "memory_estimate", "apply_overrides", "load_yaml"]
 
 
 # --------------------------------------------------------------------------- typed sections
@@ -83,9 +85,11 @@ class Case:
     manning: float
     reference: ReferenceSpec | None
     options: dict = field(default_factory=dict)    # method name -> its parameters (every registered method)
+    checks: ChecksSpec = field(default_factory=ChecksSpec)   # the failure checks' and warnings' thresholds
     source_path: Path | None = None
     raw: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)   # accepted but worth saying (printed by the CLI)
+    memory: Any = None                             # MemoryEstimate, before seeding
 
     @property
     def dim(self) -> int:
@@ -99,7 +103,7 @@ class Case:
 
 # --------------------------------------------------------------------------- helpers
 _TOP_KEYS = ("name", "description", "method", "time", "domain", "particles", "bed", "initial",
-             "physics", "reference", "output")   # and one section per registered method
+             "physics", "reference", "checks", "output")   # and one section per registered method
 
 
 # --------------------------------------------------------------------------- sections
@@ -118,6 +122,8 @@ def _parse_time(d: dict) -> TimeSpec:
     if "output_times" in t:
         if "output_interval" in t:
             fail("time", "give either output_interval or output_times, not both")
+        if isinstance(t["output_times"], list) and len(t["output_times"]) > 100000:
+            fail("time.output_times", f"lists {len(t['output_times'])} times; at most 100000")
         output_list = [float(v) for v in vector(t["output_times"], "time.output_times")]
         bad = [v for v in output_list if not 0 < v <= end]
         if bad:
@@ -133,6 +139,26 @@ def _parse_time(d: dict) -> TimeSpec:
     return TimeSpec(end, cfl, dt, interval, choice(t, "integrator", "time", ("newmark", "euler"), "newmark"),
                     beta, gamma, number(t, "max_steps", "time", 10_000_000, minimum=1, maximum=1e12, integer=True),
                     output_list)
+
+
+def _parse_checks(d: dict) -> ChecksSpec:
+    """The `checks:` section: when a run counts as failed, and when it warns (monitor.py)."""
+    c = mapping(d.get("checks") or {}, "checks")
+    check_keys(c, "checks", ("speed_factor", "max_speed", "energy_growth", "dt_warning", "dt_failure",
+                             "slow_warning"))
+    base = ChecksSpec()
+    energy_off = "energy_growth" in c and (c["energy_growth"] is None or c["energy_growth"] is False)   # null: off
+    spec = ChecksSpec(
+        speed_factor=number(c, "speed_factor", "checks", base.speed_factor, minimum=1, maximum=1e6),
+        max_speed=number(c, "max_speed", "checks", None, exclusive_minimum=0, maximum=1e8),
+        energy_growth=None if energy_off else number(c, "energy_growth", "checks", base.energy_growth, minimum=0,
+                                                     maximum=1e6),
+        dt_warning=number(c, "dt_warning", "checks", base.dt_warning, exclusive_minimum=0, maximum=1),
+        dt_failure=number(c, "dt_failure", "checks", base.dt_failure, minimum=0, maximum=1),
+        slow_warning=number(c, "slow_warning", "checks", base.slow_warning, exclusive_minimum=1, maximum=1e9))
+    if spec.dt_failure >= spec.dt_warning:
+        fail("checks.dt_failure", f"must be below checks.dt_warning ({spec.dt_warning:g}), got {spec.dt_failure:g}")
+    return spec
 
 
 def _parse_domain(d: dict) -> Domain:
@@ -304,7 +330,10 @@ def _parse_field(value, path: str, base_dir: Path | None, *, allow_raster=False,
         check_keys(d, path, ("type", "points"))
         if "points" not in d:
             fail(f"{path}.points", "is required ([[x, z], ...])")
-        pts = points(d["points"], f"{path}.points", 2)
+        pts = points(d["points"], f"{path}.points", 2, bound=None)
+        if np.any(np.abs(pts[:, 0]) > MAX_COORDINATE):
+            k = int(np.argmax(np.abs(pts[:, 0])))
+            fail(f"{path}.points[{k}]", f"x must lie within +-{MAX_COORDINATE:g} m, got {pts[k, 0]:g}")
         if np.any(np.abs(pts[:, 1]) > MAX_LEVEL):
             k = int(np.argmax(np.abs(pts[:, 1])))
             fail(f"{path}.points[{k}]", f"level must lie within +-{MAX_LEVEL:g} m, got {pts[k, 1]:g}")
@@ -489,8 +518,10 @@ def _parse_bump_reference(r: dict) -> dict:
 
 
 # --------------------------------------------------------------------------- entry points
-def parse_case(data: dict, source_path: Path | None = None, method_override: str | None = None) -> Case:
-    """Validate a case mapping; raise CaseError naming the first problem found."""
+def parse_case(data: dict, source_path: Path | None = None, method_override: str | None = None, *,
+               check_memory: bool = True) -> Case:
+    """Validate a case mapping; raise CaseError naming the first problem found (with `check_memory`,
+    also a run that would not fit in this machine's memory)."""
     if not isinstance(data, dict):
         raise CaseError(f"case must be a YAML mapping, got {kind_of(data)}")
     methods = method_names()
@@ -519,11 +550,16 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     if "output" in data and data["output"] is not None:
         check_keys(mapping(data["output"], "output"), "output", ())
     reference = _parse_reference(data, initial, domain.dim)
+    checks = _parse_checks(data)
     case = Case(name, description, method, time, domain, particles, bed, initial, g, manning, reference,
-                options, source_path, data)
+                options, checks, source_path, data)
     spec.adjust_case(case)
     _check_consistency(case)
     spec.check_case(case)
+    if check_memory:
+        _check_memory(case)
+    else:
+        case.memory = memory_estimate(case)
     return case
 
 
@@ -569,11 +605,60 @@ def _check_consistency(case: Case) -> None:
              f"({case.time.max_steps})")
 
 
-def load_case(name_or_path: str | Path, overrides=None, method: str | None = None) -> Case:
+# --------------------------------------------------------------------------- memory
+PROCESS_BYTES = 250 * 2 ** 20   # the interpreter, numpy, scipy, numba, the compiled kernels: 210 MB measured
+
+
+@dataclass
+class MemoryEstimate:
+    """The memory a run will need, estimated before seeding from the method's own figures."""
+    particles: float
+    bytes_per_particle: float
+    available: int | None          # what the machine (container, ulimit -v) still gives, None if unknown
+    process: float = PROCESS_BYTES
+
+    @property
+    def total(self) -> float:
+        return self.process + self.particles * self.bytes_per_particle
+
+    @property
+    def fits(self) -> bool:
+        return self.available is None or self.total <= self.available
+
+    def describe(self) -> str:
+        have = f"{_bytes(self.available)} available" if self.available is not None else "available memory unknown"
+        count = f"{self.particles:,.0f}".replace(",", " ")
+        return (f"about {_bytes(self.total)} ({count} particles x {_bytes(self.bytes_per_particle)}"
+                f" + {_bytes(self.process)} for the process; {have})")
+
+
+def _bytes(n: float) -> str:
+    for unit, size in (("GB", 2 ** 30), ("MB", 2 ** 20), ("KB", 2 ** 10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def memory_estimate(case: Case) -> MemoryEstimate:
+    spec = method_spec(case.method)
+    return MemoryEstimate(float(spec.particle_count(case)), float(spec.bytes_per_particle(case)), available_memory())
+
+
+def _check_memory(case: Case) -> None:
+    estimate = memory_estimate(case)
+    case.memory = estimate
+    if not estimate.fits:
+        key = "particles.count" if case.particles.count_requested is not None else "particles.spacing"
+        fail(key, f"the run needs {estimate.describe()}: more than the machine has")
+
+
+def load_case(name_or_path: str | Path, overrides=None, method: str | None = None, *,
+              check_memory: bool = True) -> Case:
     """Read and validate a case file or a bundled case (by name); `overrides` is a list of KEY=VALUE
-    (as `--set`) or a mapping of dotted keys to values; `method` replaces the case's own."""
+    (as `--set`) or a mapping of dotted keys to values; `method` replaces the case's own. With
+    `check_memory` (the default) a run that would not fit in this machine's memory is refused."""
     path = resolve(name_or_path)
     data = load_yaml(path)
     if overrides:
         data = apply_overrides(data, overrides)
-    return parse_case(data, path, method)
+    return parse_case(data, path, method, check_memory=check_memory)

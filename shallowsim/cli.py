@@ -1,7 +1,12 @@
-"""Command-line interface: `shallowsim run | check | sweep | plot | cases`. Click commands only; no numerics here."""
+"""Command-line interface: `shallowsim run | check | sweep | plot | cases`. Click commands only; no numerics here.
+
+Exit statuses: 0 completed, 1 the run failed (numerically, or writing its outputs), 2 bad input (one
+line naming the key), 128 + the signal when a signal stopped it (130 SIGINT, 143 SIGTERM).
+"""
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -10,6 +15,7 @@ import click
 
 from . import catalog
 from .errors import CaseError
+from .interrupts import stop_on_signals
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -19,9 +25,15 @@ def _bad_input(err: Exception | str):
     sys.exit(EXIT_BAD_INPUT)
 
 
-def _interrupted(where: str):
+def _interrupted(where: str, status: int = EXIT_INTERRUPTED):
     click.echo(f"\ninterrupted {where}", err=True)
-    sys.exit(EXIT_INTERRUPTED)
+    sys.exit(status)
+
+
+def _notice(signum: int) -> None:
+    """Said when the first stop signal arrives (in the main thread, between two bytecodes)."""
+    name = signal.Signals(signum).name
+    click.echo(f"\n{name}: stopping after the current step (send it again to stop at once)", err=True)
 
 
 def _load(case_arg: str, overrides, method):
@@ -33,21 +45,38 @@ def _load(case_arg: str, overrides, method):
 
 
 class Progress:
-    """Simulated time, step, dt and ETA on one refreshed line (a line per 10 % when not a terminal)."""
+    """Simulated time, step, dt and ETA on one refreshed line (a line per 10 % when not a terminal).
 
-    def __init__(self, end: float, enabled: bool):
+    The ETA is measured from the end of the first steps (`settle` of them), so the start-up and the
+    first compilation of the kernels do not count; until then it shows --:--."""
+
+    def __init__(self, end: float, enabled: bool, clock=time.perf_counter, settle: int = 3):
         self.end = end
         self.enabled = enabled
         self.tty = sys.stderr.isatty()
-        self.start = time.perf_counter()
+        self.clock = clock
+        self.settle = settle
+        self.origin = None          # (wall, simulated time) once the first steps are done
         self.last = 0.0
         self.last_decile = -1
+        self.shown = False          # a refreshed line is on the terminal
+
+    def eta(self, now: float, t: float, step: int) -> float:
+        if self.origin is None:
+            if step >= self.settle:
+                self.origin = (now, t)
+            return float("nan")
+        wall0, t0 = self.origin
+        if t <= t0:
+            return float("nan")
+        return (now - wall0) * (self.end - t) / (t - t0)
 
     def __call__(self, t: float, end: float, step: int, dt: float) -> None:
         if not self.enabled:
             return
-        now = time.perf_counter()
+        now = self.clock()
         frac = min(t / end, 1.0)
+        eta = self.eta(now, t, step)
         if self.tty:
             if now - self.last < 0.2 and frac < 1.0:
                 return
@@ -57,17 +86,24 @@ class Progress:
                 return
             self.last_decile = decile
         self.last = now
-        elapsed = now - self.start
-        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
         width = 24
         bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
         line = (f"t = {t:10.4f} / {end:g} s  step {step:7d}  dt {dt:.3e} s  [{bar}] {100 * frac:5.1f}%  "
                 f"ETA {_hms(eta)}")
         click.echo(("\r" + line) if self.tty else line, nl=not self.tty, err=True)
+        self.shown = self.tty
+
+    def warning(self, message: str) -> None:
+        """A warning on its own line (below the refreshed progress line on a terminal)."""
+        if self.shown:
+            click.echo("", err=True)
+            self.shown = False
+        click.echo(f"warning: {message}", err=True)
 
     def close(self):
-        if self.enabled and self.tty:
+        if self.enabled and self.tty and self.shown:
             click.echo("", err=True)
+            self.shown = False
 
 
 def _hms(seconds: float) -> str:
@@ -77,7 +113,39 @@ def _hms(seconds: float) -> str:
     return f"{seconds // 3600:d}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Commands(click.Group):
+    """click's group, with its usage errors on one line (`error: --threads: 0 is not in the range ...`) and
+    no traceback for Ctrl-C outside a run or a closed pipe (`shallowsim cases | head`)."""
+
+    def main(self, args=None, prog_name=None, **extra):
+        try:
+            return super().main(args, prog_name, standalone_mode=False, **extra)
+        except click.exceptions.Exit as stop:
+            sys.exit(stop.exit_code)
+        except click.UsageError as err:
+            command = f" {err.ctx.command_path.split(' ', 1)[1]}" if err.ctx and " " in err.ctx.command_path else ""
+            click.echo(f"error: {_usage_message(err)} (see shallowsim{command} --help)", err=True)
+            sys.exit(EXIT_BAD_INPUT)
+        except click.Abort:
+            _interrupted("")
+        except KeyboardInterrupt:
+            _interrupted("")
+        except BrokenPipeError:   # the reader went away: nothing more to say
+            sys.stderr.close()
+            sys.exit(EXIT_OK)
+
+
+def _usage_message(err: click.UsageError) -> str:
+    message = " ".join(err.format_message().split())
+    param = getattr(err, "param", None)
+    if isinstance(err, click.BadParameter) and param is not None and not isinstance(err, click.MissingParameter):
+        name = param.opts[0] if getattr(param, "opts", None) else param.name
+        message = message.split(": ", 1)[-1] if message.startswith("Invalid value") else message
+        return f"{name}: {message}"
+    return message[0].lower() + message[1:] if message else "usage error"
+
+
+@click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="shallowsim")
 def main():
     """shallowsim: Lagrangian shallow-water simulations (SPH and NVM) from YAML case files."""
@@ -100,42 +168,60 @@ _method_option = click.option("--method", default=None, metavar="NAME",
 @click.option("--quiet", is_flag=True, help="No progress bar or summary.")
 def run(case, out_dir, method, overrides, threads, quiet):
     """Run CASE (a YAML file or a bundled case name) and write VTU/PVD, XDMF and summary.json."""
-    from . import api   # after click has parsed the command line: --help stays fast
-    if threads:
-        numba_threads(threads)
-    try:
-        case_obj = _load(case, overrides, method)
-        prepared = api.prepare(case_obj)
-    except CaseError as err:
-        _bad_input(err)
-    except KeyboardInterrupt:
-        _interrupted("before the run started")
-    out = Path(out_dir) if out_dir else Path("runs") / case_obj.name
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        _bad_input(f"--out {out}: cannot create the output folder ({err.strerror})")
-    if not quiet:
-        click.echo(f"{case_obj.name}: {case_obj.method.upper()}, {prepared.state.n} particles, "
-                   f"t_end = {case_obj.time.end:g} s -> {out}/", err=True)
-    progress = Progress(case_obj.time.end, not quiet)
-    try:
-        summary = api.run(prepared, out, on_progress=progress).summary
-    except OSError as err:
-        progress.close()
-        click.echo(f"error: writing outputs in {out}/ failed: {err.strerror or err}"
-                   + (f" ({err.filename})" if err.filename else ""), err=True)
-        sys.exit(EXIT_FAILED)
-    except KeyboardInterrupt:   # outside the time loop (which catches its own), e.g. while writing
-        progress.close()
-        _interrupted("while writing outputs")
-    progress.close()
+    with stop_on_signals(_notice) as stop:   # from here on a signal ends the run between two steps
+        from . import api   # after click has parsed the command line: --help stays fast
+        from .rundir import describe_owner, lock_folder   # with the solver stack, as above
+        if threads:
+            numba_threads(threads)
+        try:
+            case_obj = _load(case, overrides, method)
+            out = Path(out_dir) if out_dir else Path("runs") / case_obj.name
+            lock = lock_folder(out)   # one run per folder: before seeding, so a second run is refused at once
+        except CaseError as err:
+            _bad_input(err)
+        except KeyboardInterrupt:
+            _interrupted("before the run started")
+        try:
+            if lock.took_over:
+                click.echo(f"warning: --out {out}: took over the lock left by a run that is gone "
+                           f"({describe_owner(lock.took_over)})", err=True)
+            try:
+                prepared = api.prepare(case_obj)
+            except CaseError as err:
+                _bad_input(err)
+            except KeyboardInterrupt:
+                _interrupted("before the run started")
+            if stop.requested:
+                _interrupted(f"by {stop.name} before the run started", stop.exit_status)
+            if not quiet:
+                click.echo(f"{case_obj.name}: {case_obj.method.upper()}, {prepared.state.n} particles, "
+                           f"t_end = {case_obj.time.end:g} s -> {out}/", err=True)
+            progress = Progress(case_obj.time.end, not quiet)
+            try:
+                summary = api.run(prepared, out, on_progress=progress, on_warning=progress.warning).summary
+            except CaseError as err:
+                progress.close()
+                _bad_input(err)
+            except OSError as err:
+                progress.close()
+                click.echo(f"error: writing outputs in {out}/ failed: {err.strerror or err}"
+                           + (f" ({err.filename})" if err.filename else ""), err=True)
+                sys.exit(EXIT_FAILED)
+            except KeyboardInterrupt:   # outside the time loop (which catches its own), e.g. while writing
+                progress.close()
+                _interrupted("while writing outputs")
+            progress.close()
+        finally:
+            lock.release()
     if not quiet:
         _print_summary(summary, out)
     if summary.completed:
         sys.exit(EXIT_OK)
     click.echo(f"error: {summary.status_line}", err=True)
-    sys.exit(EXIT_INTERRUPTED if summary.status == "interrupted" else EXIT_FAILED)
+    if summary.status == "interrupted":
+        sys.exit(128 + signal.Signals[summary.stop_signal].value if summary.stop_signal in signal.Signals.__members__
+                 else EXIT_INTERRUPTED)
+    sys.exit(EXIT_FAILED)
 
 
 def numba_threads(threads: int) -> None:
@@ -148,9 +234,17 @@ def _print_summary(s, out: Path) -> None:
     rate = s.particle_steps_per_second
     lines = [f"status: {s.status_line}",
              f"steps: {s.steps}, simulated {s.end_time:g} s in {s.wall_seconds:.2f} s wall"
-             + (f" ({rate:.3g} particle-steps/s)" if rate else ""),
-             f"water volume: {s.initial_volume:.10g} -> {s.final_volume:.10g} "
-             f"(relative change {s.volume_relative_change:.2e})"]
+             + (f" ({rate:.3g} particle-steps/s)" if rate else "")]
+    if s.open_flow is not None and s.volume_balance is not None:
+        # with open edges the change is mostly what came in and went out: the balance is what matters
+        lines.append(f"water volume: {s.initial_volume:.10g} -> {s.final_volume:.10g}, in "
+                     f"{s.open_flow.get('volume_in', 0.0):.10g}, out {s.open_flow.get('volume_out', 0.0):.10g}, "
+                     f"balance {s.volume_balance:.3g} (relative {s.volume_error:.2e})")
+    else:
+        lines.append(f"water volume: {s.initial_volume:.10g} -> {s.final_volume:.10g} "
+                     f"(relative change {s.volume_relative_change:.2e})")
+    if s.warnings:
+        lines.append(f"warnings: {len(s.warnings)} (in summary.json)")
     for key, val in s.errors.items():
         lines.append(f"{key}: {val:.5g}" if isinstance(val, float) else f"{key}: {val}")
     lines.append(f"outputs: {out / (s.case + '.pvd')}, {out / (s.case + '.xdmf')}, {out / 'summary.json'}")
@@ -163,14 +257,17 @@ def _print_summary(s, out: Path) -> None:
 @_set_option
 def check(case, method, overrides):
     """Validate CASE and print what would run, without running it."""
-    from . import api   # after click has parsed the command line: --help stays fast
-    try:
-        case_obj = _load(case, overrides, method)
-        prepared = api.prepare(case_obj)
-    except CaseError as err:
-        _bad_input(err)
-    except KeyboardInterrupt:
-        _interrupted("during the check")
+    with stop_on_signals() as stop:   # a signal while seeding ends the check once the seeding is done
+        from . import api   # after click has parsed the command line: --help stays fast
+        try:
+            case_obj = _load(case, overrides, method)
+            prepared = api.prepare(case_obj)
+        except CaseError as err:
+            _bad_input(err)
+        except KeyboardInterrupt:
+            _interrupted("during the check")
+    if stop.requested:
+        _interrupted(f"by {stop.name} during the check", stop.exit_status)
     c, st = case_obj, prepared.state
     lo, hi = c.domain.bounds
     times = c.time.output_times()
@@ -189,6 +286,15 @@ def check(case, method, overrides):
     rows.append((c.method, prepared.method.describe()))
     if c.reference is not None:
         rows.append(("reference", c.reference.kind))
+    if c.memory is not None:
+        rows.append(("memory", c.memory.describe()))
+    ck = c.checks
+    rows.append(("checks", (f"stop above {ck.max_speed:g} m/s" if ck.max_speed is not None else
+                            f"stop above {ck.speed_factor:g} x the fastest initial signal")
+                 + (f", on {100 * ck.energy_growth:g} % energy growth" if ck.energy_growth is not None
+                    and not c.domain.open_edges else "")
+                 + (f", when dt falls below {ck.dt_failure:g} x its first value (warn at {ck.dt_warning:g})"
+                    if c.time.dt is None else "")))
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         click.echo(f"{k:>{width}}: {v}")
@@ -197,6 +303,14 @@ def check(case, method, overrides):
 def _list_times(times) -> str:
     shown = [f"{t:g}" for t in times]
     return ", ".join(shown if len(shown) <= 8 else shown[:4] + ["..."] + shown[-3:])
+
+
+_terminated = []
+
+
+def _terminate_as_interrupt(signum, frame):
+    _terminated.append(signum)
+    raise KeyboardInterrupt
 
 
 @main.command()
@@ -224,10 +338,13 @@ def _list_times(times) -> str:
 def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, threads, scheduler, dask_cluster,
           resume, quiet):
     """Run a convergence sweep: SWEEP is a sweep file, or a case with --vary; writes sweep.csv / sweep.json."""
+    # the parent only waits on its workers: SIGTERM ends the sweep as Ctrl-C does (the running runs
+    # are told to stop, the tables of what finished are written)
+    signal.signal(signal.SIGTERM, _terminate_as_interrupt)
     from . import sweep as sweeps   # the solver stack loads after argument parsing
     try:
         spec = sweeps.load_sweep(sweep_file, vary, overrides, method, reference, out_dir, workers)
-        points = sweeps.expand(spec)
+        points = sweeps.expand(spec, check_memory=not (scheduler or dask_cluster))
     except CaseError as err:
         _bad_input(err)
     except KeyboardInterrupt:
@@ -249,7 +366,8 @@ def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, thre
                                   dask_cluster=dask_cluster, resume=resume, on_row=on_row, points=points)
     except sweeps.SweepInterrupted as stop:
         click.echo(sweeps.format_table(stop.result))
-        _interrupted(f"(finished runs are in {stop.result.csv_path}; rerun with --resume)")
+        _interrupted(f"(finished runs are in {stop.result.csv_path}; rerun with --resume)",
+                     128 + signal.SIGTERM if _terminated else EXIT_INTERRUPTED)
     except CaseError as err:
         _bad_input(err)
     except OSError as err:
@@ -278,7 +396,13 @@ def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, thre
 def plot(run_dir, out_dir, times, case_arg, size):
     """Write PNGs of a run (depth profiles against the reference, plan view) or a sweep (convergence)."""
     from . import plot as plots   # VTK loads only for pictures
+    from .rundir import run_status   # with the plots, as above
+    from .summary import read_summary   # with the plots, as above
     try:
+        if (Path(run_dir) / "summary.json").exists():
+            state = run_status(Path(run_dir), read_summary(Path(run_dir)))
+            if state is not None:
+                click.echo(f"warning: {run_dir}: the run {state}", err=True)
         width, height = plots.parse_size(size)
         wanted = plots.parse_times(times) if times else None
         case_path = catalog.resolve(case_arg) if case_arg else None

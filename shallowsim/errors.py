@@ -12,3 +12,13 @@ class CaseError(ValueError):
 
 class ResultsError(CaseError):
     """A run folder that cannot be read back; the message names the file."""
+
+
+class OutputError(Exception):
+    """Writing a run's outputs failed (disk full, file-size limit, the folder removed or replaced, an
+    HDF5 error): one line naming the file and the cause. The run stops with status failed (exit 1);
+    the indexes list exactly the files that exist and are whole."""
+
+
+class FolderBusy(CaseError):
+    """Another live run writes into the output folder (its lock is held): the CLI exits with status 2."""

@@ -224,7 +224,8 @@ class Domain:
         if self.dim != 2 or len(self.vertices) != 4:
             return False
         lo, hi = self.bounds
-        on_box = np.isclose(self.vertices, lo) | np.isclose(self.vertices, hi)
+        tol = 1e-12 * float(np.max(hi - lo))   # relative to the size, not to the coordinates (UTM)
+        on_box = (np.abs(self.vertices - lo) <= tol) | (np.abs(self.vertices - hi) <= tol)
         return bool(np.all(on_box)) and abs(self.area - np.prod(hi - lo)) <= 1e-12 * np.prod(hi - lo)
 
     @property

@@ -2,7 +2,9 @@
 
 The loop knows a method only through the `method.Method` interface: `accelerations(state,
 velocity)`, `stable_dt(state, cfl)`, `constrain(state, velocity)` (keep particles inside after
-a position update), `adapt(state)` (particles in, out, merged) and `check(state)`.
+a position update), `adapt(state)` (particles in, out, merged) and `check(state)`. Between steps
+it reads the stop flag that signals set (interrupts.py) and asks the run monitor (monitor.py)
+whether the state has become impossible or the progress slow.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from .errors import OutputError
 
 @dataclass
 class Newmark:
@@ -83,6 +86,7 @@ class LoopResult:
     output_times: list = field(default_factory=list)
     particle_steps: int = 0
     startup_seconds: float = 0.0   # first evaluation and output, outside wall_seconds
+    stop_signal: str | None = None   # the signal that interrupted the run (SIGINT, SIGTERM...)
 
 
 def check_state(state, method) -> str | None:
@@ -110,37 +114,54 @@ def check_state(state, method) -> str | None:
 
 def run_loop(state, method, time_spec, *, g: float, manning: float,
              on_output: Callable[[object], None],
-             on_progress: Callable[[float, float, int, float], None] | None = None) -> LoopResult:
-    """Advance `state` to time_spec.end, calling `on_output(state)` at every output time."""
+             on_progress: Callable[[float, float, int, float], None] | None = None,
+             monitor=None, stop=None) -> LoopResult:
+    """Advance `state` to time_spec.end, calling `on_output(state)` at every output time.
+
+    `stop` (an interrupts.StopRequest) ends the run after the step in progress once a signal set
+    it; `monitor` (a monitor.RunMonitor) stops it when the state becomes impossible and says when
+    progress slows."""
     integrator = make_integrator(time_spec)
     times = time_spec.output_times()
     written = []
     start = _time.perf_counter()
     particle_steps = 0
     startup = 0.0
+    cfl = time_spec.dt is None
 
-    def result(status, message):
+    def result(status, message, stop_signal=None):
         wall = _time.perf_counter() - start - startup
-        return LoopResult(status, message, state.step, wall, written, particle_steps, startup)
+        return LoopResult(status, message, state.step, wall, written, particle_steps, startup, stop_signal)
+
+    def interrupted(name):
+        return result("interrupted", f"interrupted by {name} at step {state.step}, t = {state.time:.6g} s", name)
 
     try:
         acc = method.accelerations(state, state.velocity)
         problem = check_state(state, method)
         if problem:
             return result("failed", problem)
+        if monitor is not None:
+            monitor.start(state, method, time_spec)
         on_output(state)
         written.append(float(state.time))
         startup = _time.perf_counter() - start   # first evaluation (compiles on a cold cache) and output
         next_out = 1
         end = time_spec.end
         while next_out < len(times):
+            if stop is not None and stop.requested:   # between steps: the state and the files are whole
+                return interrupted(stop.name)
             if state.step >= time_spec.max_steps:
                 return result("failed", f"step {state.step}, t = {state.time:.6g} s: reached time.max_steps "
                               f"({time_spec.max_steps}) before time.end")
-            dt = time_spec.dt if time_spec.dt is not None else method.stable_dt(state, time_spec.cfl)
+            dt = time_spec.dt if not cfl else method.stable_dt(state, time_spec.cfl)
             if not np.isfinite(dt) or dt <= 1e-12 * end:
                 return result("failed", f"step {state.step}, t = {state.time:.6g} s: time step collapsed "
-                              f"to {dt:.3g} s")
+                              f"to {dt:.3g} s; {method.time_step_cause(state)}")
+            if monitor is not None:
+                problem = monitor.step_size(state, method, dt, cfl)
+                if problem:
+                    return result("failed", problem)
             target = times[next_out]
             hit = state.time + dt * (1.0 + 1e-9) >= target
             if hit:
@@ -154,6 +175,8 @@ def run_loop(state, method, time_spec, *, g: float, manning: float,
             if method.adapt(state):   # particles in, out, merged or split: the accelerations anew
                 acc = method.accelerations(state, state.velocity)
             problem = check_state(state, method)
+            if problem is None and monitor is not None:
+                problem = monitor.after_step(state, method, end)
             if problem:
                 return result("failed", problem)
             if hit:
@@ -162,6 +185,8 @@ def run_loop(state, method, time_spec, *, g: float, manning: float,
                 next_out += 1
             if on_progress is not None:
                 on_progress(state.time, end, state.step, dt)
-    except KeyboardInterrupt:
-        return result("interrupted", f"interrupted at step {state.step}, t = {state.time:.6g} s")
+    except OutputError as err:   # the files so far stay indexed; the run cannot go on without its outputs
+        return result("failed", f"step {state.step}, t = {state.time:.6g} s: {err}")
+    except KeyboardInterrupt:   # no stop flag in this thread, or a caller that raises it on purpose
+        return interrupted("SIGINT")
     return result("completed", "completed")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import importlib
+import math
 import pkgutil
 
 import numpy as np
@@ -65,6 +66,15 @@ class Method(abc.ABC):
     def sample_depth(self, state: ParticleState, points: np.ndarray) -> np.ndarray:
         """The depth at arbitrary (M, 2) points by the method's own interpolant (0 on dry land)."""
 
+    def time_step_cause(self, state: ParticleState) -> str:
+        """What limits the stable time step now, in one line (the fastest signal by default)."""
+        fluid = np.nonzero(state.fluid)[0]
+        if len(fluid) == 0:
+            return "no particle in the domain"
+        signal = np.sqrt(state.g * np.maximum(state.depth[fluid], 0.0)) + np.linalg.norm(state.velocity[fluid], axis=1)
+        i = int(fluid[np.argmax(signal)])
+        return f"fastest signal: {describe_particle(state, i)}"
+
     def constrain(self, state: ParticleState, velocity: np.ndarray) -> int:
         """After a position update: put particles back inside the domain (walls), in place;
         returns how many were moved."""
@@ -101,6 +111,13 @@ class Method(abc.ABC):
         return None
 
 
+def describe_particle(state: ParticleState, i: int) -> str:
+    """`particle 12 at (x, y), depth h m, speed u m/s`: where a message points to."""
+    x, y = state.position[i]
+    return (f"particle {int(state.particle_id[i])} at ({x:.6g}, {y:.6g}), depth {state.depth[i]:.3g} m, "
+            f"speed {float(np.linalg.norm(state.velocity[i])):.3g} m/s")
+
+
 class MethodSpec:
     """The declaration of a method, used by the input layer (case.py) and to build the solver."""
 
@@ -128,6 +145,19 @@ class MethodSpec:
     def check_case(self, case) -> None:
         """The method's cross-checks of a whole case (raise CaseError naming the key); they run
         before anything is seeded. May append to case.warnings."""
+
+    def particle_count(self, case) -> float:
+        """About how many particles (nodes) the run will hold, before seeding: the lattice over the
+        whole domain (dry parts included, so an upper bound)."""
+        spacing, domain = case.particles.spacing, case.domain
+        cell = spacing ** domain.dim * (math.sqrt(3) / 2 if domain.dim == 2 and case.particles.layout == "hex" else 1)
+        return domain.area / cell
+
+    def bytes_per_particle(self, case) -> float:
+        """Peak memory of a run per particle (node): state, neighbour structures, the time integrator's
+        copies and the output buffers. The default is a cautious guess; a method measures its own
+        (benchmarks/bench_memory.py)."""
+        return 4000.0
 
     def build(self, case) -> Method:
         """The solver for a validated case."""

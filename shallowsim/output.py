@@ -2,7 +2,8 @@
 
 Every file is written under a temporary name and renamed into place, and the two
 indexes are rewritten (atomically) after each step, so an interrupted run leaves
-valid files for every step it finished. meshio writes the VTU; the PVD and XDMF
+valid files for every step it finished; a write that fails (OutputError) leaves the
+indexes listing exactly the files that exist and are whole. meshio writes the VTU; the PVD and XDMF
 indexes are a few lines of XML. Unlike meshio's XDMF TimeSeriesWriter, which
 stores the mesh once, each XDMF step carries its own geometry, as moving
 particles need.
@@ -11,9 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import threading
-from contextlib import contextmanager
 import re
 from pathlib import Path
 from xml.sax.saxutils import escape, quoteattr
@@ -22,6 +20,8 @@ import h5py
 import meshio
 import numpy as np
 
+from .errors import OutputError
+
 
 def _fsync(path: Path) -> None:
     """Flush a finished temporary file to disk before it is renamed into place."""
@@ -29,29 +29,34 @@ def _fsync(path: Path) -> None:
         os.fsync(fh.fileno())
 
 
-@contextmanager
-def deferred_interrupt():
-    """Hold SIGINT until the block ends, then raise KeyboardInterrupt: files and indexes stay in step."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    received = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if received:
-        raise KeyboardInterrupt
+def _discard(*paths: Path) -> None:
+    """Remove temporary files of a write that failed (best effort: the folder may be gone)."""
+    for path in paths:
+        try:
+            Path(path).unlink()
+        except OSError:
+            pass
+
+
+def _cause(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror
+    return " ".join(f"{type(err).__name__}: {err}".split())
 
 
 def atomic_write_text(path: Path, text: str) -> None:
+    """Write `text` under a temporary name, flush it to disk and rename it into place."""
+    path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        _discard(tmp)
+        raise
 
 
 def write_json(path: Path, data: dict) -> None:
@@ -76,6 +81,11 @@ class SeriesWriter:
 
     `write` takes points (N, 2 or 3), one block of cells as (meshio cell type,
     connectivity) with type vertex, triangle or quad, and dicts of point and cell data.
+
+    A step is written whole or not at all: its data files and the new indexes are written under
+    temporary names first, then renamed. Any failure (disk full, file-size limit, an HDF5 error,
+    the folder removed or replaced, indexed files deleted) raises OutputError naming the file and
+    the cause; the indexes then list exactly the files that exist and are whole.
     """
 
     def __init__(self, directory: Path, name: str, formats=("vtu", "xdmf")):
@@ -83,8 +93,13 @@ class SeriesWriter:
         self.name = name
         self.formats = tuple(formats)
         self.steps: list[tuple[float, str, str]] = []   # (time, vtu file, xdmf grid xml)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        self._remove_stale()
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            self._remove_stale()
+            info = os.stat(self.directory)
+        except OSError as err:
+            raise OutputError(f"{self.directory}: {_cause(err)}") from None
+        self.identity = (info.st_dev, info.st_ino)   # a folder removed and made again is not ours
 
     def _remove_stale(self) -> None:
         """Delete files of an earlier run of the same series so no index points at old data.
@@ -112,8 +127,43 @@ class SeriesWriter:
     def xdmf_path(self) -> Path:
         return self.directory / f"{self.name}.xdmf"
 
+    # ------------------------------------------------------------------ the folder still ours
+    def _check_folder(self) -> None:
+        """The folder must still be the one the series started in, with every indexed file in it."""
+        try:
+            info = os.stat(self.directory)
+        except FileNotFoundError:
+            raise OutputError(f"the output folder {self.directory} was removed during the run") from None
+        except OSError as err:
+            raise OutputError(f"the output folder {self.directory}: {_cause(err)}") from None
+        if (info.st_dev, info.st_ino) != self.identity:
+            raise OutputError(f"the output folder {self.directory} was replaced during the run")
+        try:
+            present = {entry.name for entry in os.scandir(self.directory)}
+        except OSError as err:
+            raise OutputError(f"the output folder {self.directory}: {_cause(err)}") from None
+        missing = [step for step in self.steps if not self._files_of(step) <= present]
+        if missing:
+            names = sorted(self._files_of(missing[0]) - present)
+            self.steps = [step for step in self.steps if self._files_of(step) <= present]
+            try:   # what is left indexed must exist
+                self._replace_indexes()
+            except OSError:
+                pass
+            more = f" (and {len(missing) - 1} more step{'s' if len(missing) > 2 else ''})" if len(missing) > 1 else ""
+            raise OutputError(f"{names[0]}{more} in {self.directory} was deleted during the run")
+
+    def _files_of(self, step) -> set:
+        _, vtu_name, grid_xml = step
+        files = {vtu_name} if "vtu" in self.formats else set()
+        if grid_xml:
+            files.add(vtu_name[:-len(".vtu")] + ".h5")
+        return files
+
+    # ------------------------------------------------------------------ writing
     def write(self, time: float, points: np.ndarray, cells: tuple[str, np.ndarray], point_data: dict,
               cell_data: dict | None = None):
+        self._check_folder()
         index = len(self.steps)
         stem = f"{self.name}_{index:05d}"
         time = float(time)   # a numpy scalar's repr ("np.float64(1.0)") is no XDMF time value
@@ -122,19 +172,21 @@ class SeriesWriter:
             points = np.column_stack([points, np.zeros(len(points))])
         cell_data = cell_data or {}
         vtu_name = f"{stem}.vtu"
-        if "vtu" in self.formats:
-            mesh = meshio.Mesh(points, [meshio.CellBlock(cells[0], np.asarray(cells[1]))],
-                               point_data=point_data,
-                               cell_data={k: [np.asarray(v)] for k, v in cell_data.items()})
-            tmp = self.directory / f"{vtu_name}.tmp"
-            meshio.write(tmp, mesh, file_format="vtu")
-            _fsync(tmp)
-            os.replace(tmp, self.directory / vtu_name)
-        grid_xml = ""
-        if "xdmf" in self.formats:
-            grid_xml = self._write_h5(stem, index, time, points, cells, point_data, cell_data)
-        self.steps.append((float(time), vtu_name, grid_xml))
-        self._write_indexes()
+        staged = []   # (temporary, final) pairs, renamed together once all are written
+        try:
+            if "vtu" in self.formats:
+                mesh = meshio.Mesh(points, [meshio.CellBlock(cells[0], np.asarray(cells[1]))],
+                                   point_data=point_data,
+                                   cell_data={k: [np.asarray(v)] for k, v in cell_data.items()})
+                staged.append(self._stage_vtu(vtu_name, mesh))
+            grid_xml = ""
+            if "xdmf" in self.formats:
+                grid_xml, pair = self._stage_h5(stem, index, time, points, cells, point_data, cell_data)
+                staged.append(pair)
+            self._commit(staged, (time, vtu_name, grid_xml))
+        except BaseException:
+            _discard(*(tmp for tmp, _ in staged))
+            raise
 
     def write_polygons(self, time: float, points: np.ndarray, sizes: np.ndarray, cell_data: dict) -> None:
         """One VTU of polygons (VTU series only): consecutive runs of `sizes[k]` points form polygon k.
@@ -144,6 +196,7 @@ class SeriesWriter:
         """
         if "xdmf" in self.formats:
             raise ValueError("polygon series are written as VTU only")
+        self._check_folder()
         index = len(self.steps)
         vtu_name = f"{self.name}_{index:05d}.vtu"
         points = np.asarray(points, dtype=float)
@@ -159,29 +212,69 @@ class SeriesWriter:
                                            conn))
             for k, v in cell_data.items():
                 data[k].append(np.asarray(v)[sel])
-        mesh = meshio.Mesh(points, blocks, cell_data=data)
-        tmp = self.directory / f"{vtu_name}.tmp"
-        meshio.write(tmp, mesh, file_format="vtu")
-        _fsync(tmp)
-        os.replace(tmp, self.directory / vtu_name)
-        self.steps.append((float(time), vtu_name, ""))
-        self._write_indexes()
+        staged = []
+        try:
+            staged.append(self._stage_vtu(vtu_name, meshio.Mesh(points, blocks, cell_data=data)))
+            self._commit(staged, (float(time), vtu_name, ""))
+        except BaseException:
+            _discard(*(tmp for tmp, _ in staged))
+            raise
 
-    def _write_h5(self, stem, index, time, points, cells, point_data, cell_data) -> str:
+    def _stage_vtu(self, vtu_name: str, mesh) -> tuple[Path, Path]:
+        tmp = self.directory / f"{vtu_name}.tmp"
+        try:
+            meshio.write(tmp, mesh, file_format="vtu")
+            _fsync(tmp)
+        except (OSError, ValueError) as err:
+            _discard(tmp)
+            raise OutputError(f"writing {vtu_name} in {self.directory} failed: {_cause(err)}") from None
+        except BaseException:
+            _discard(tmp)
+            raise
+        return tmp, self.directory / vtu_name
+
+    def _commit(self, staged: list, step) -> None:
+        """The new indexes under temporary names, then every file renamed into place, data first."""
+        steps = self.steps + [step]
+        indexes = []
+        try:
+            for path, text in self._index_texts(steps):
+                tmp = path.with_name(path.name + ".tmp")
+                indexes.append((tmp, path))
+                with open(tmp, "w") as fh:
+                    fh.write(text)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            for tmp, final in staged + indexes:
+                os.replace(tmp, final)
+        except OSError as err:
+            _discard(*(tmp for tmp, _ in indexes))
+            if not self.directory.exists():
+                raise OutputError(f"the output folder {self.directory} was removed during the run") from None
+            raise OutputError(f"writing the indexes of {self.name} in {self.directory} failed: {_cause(err)}") from None
+        self.steps = steps
+
+    def _stage_h5(self, stem, index, time, points, cells, point_data, cell_data) -> tuple[str, tuple[Path, Path]]:
         h5_name = f"{stem}.h5"
         tmp = self.directory / f"{h5_name}.tmp"
         n = len(points)
         cell_type, conn = cells
         conn = np.asarray(conn, dtype=np.int64).reshape(len(cells[1]), -1)
-        with h5py.File(tmp, "w") as f:
-            f.create_dataset("geometry", data=points)
-            f.create_dataset("topology", data=conn)
-            for key, val in point_data.items():
-                f.create_dataset(f"point/{key}", data=_h5_array(val))
-            for key, val in cell_data.items():
-                f.create_dataset(f"cell/{key}", data=_h5_array(val))
-        _fsync(tmp)
-        os.replace(tmp, self.directory / h5_name)
+        try:
+            with h5py.File(tmp, "w") as f:
+                f.create_dataset("geometry", data=points)
+                f.create_dataset("topology", data=conn)
+                for key, val in point_data.items():
+                    f.create_dataset(f"point/{key}", data=_h5_array(val))
+                for key, val in cell_data.items():
+                    f.create_dataset(f"cell/{key}", data=_h5_array(val))
+            _fsync(tmp)
+        except (OSError, RuntimeError, ValueError) as err:   # h5py reports a failed write as RuntimeError too
+            _discard(tmp)
+            raise OutputError(f"writing {h5_name} in {self.directory} failed: {_cause(err)}") from None
+        except BaseException:
+            _discard(tmp)
+            raise
         ncell = len(conn)
         xdmf_type, per = _XDMF_TOPOLOGY[cell_type]
         topo = (f'<Topology TopologyType="{xdmf_type}" NumberOfElements="{ncell}" NodesPerElement="{per}">'
@@ -195,21 +288,27 @@ class SeriesWriter:
                 parts.append(f'<Attribute Name={quoteattr(key)} AttributeType="{kind}" Center="{center}">'
                              f'{_item(h5_name, f"{group}/{key}", arr.shape, arr.dtype)}</Attribute>')
         parts.append("</Grid>")
-        return "\n      ".join(parts)
+        return "\n      ".join(parts), (tmp, self.directory / h5_name)
 
-    def _write_indexes(self) -> None:
+    def _index_texts(self, steps) -> list[tuple[Path, str]]:
+        out = []
         if "vtu" in self.formats:
             rows = "\n".join(f'    <DataSet timestep="{t!r}" group="" part="0" file={quoteattr(f)}/>'
-                             for t, f, _ in self.steps)
-            atomic_write_text(self.pvd_path, '<?xml version="1.0"?>\n'
-                              '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
-                              f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
+                             for t, f, _ in steps)
+            out.append((self.pvd_path, '<?xml version="1.0"?>\n'
+                        '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
+                        f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n"))
         if "xdmf" in self.formats:
-            grids = "\n".join(f"    {xml}" for _, _, xml in self.steps)
-            atomic_write_text(self.xdmf_path, '<?xml version="1.0"?>\n'
-                              '<Xdmf Version="3.0" xmlns:xi="http://www.w3.org/2001/XInclude">\n<Domain>\n'
-                              '  <Grid Name="TimeSeries" GridType="Collection" CollectionType="Temporal">\n'
-                              f"{grids}\n  </Grid>\n</Domain>\n</Xdmf>\n")
+            grids = "\n".join(f"    {xml}" for _, _, xml in steps)
+            out.append((self.xdmf_path, '<?xml version="1.0"?>\n'
+                        '<Xdmf Version="3.0" xmlns:xi="http://www.w3.org/2001/XInclude">\n<Domain>\n'
+                        '  <Grid Name="TimeSeries" GridType="Collection" CollectionType="Temporal">\n'
+                        f"{grids}\n  </Grid>\n</Domain>\n</Xdmf>\n"))
+        return out
+
+    def _replace_indexes(self) -> None:
+        for path, text in self._index_texts(self.steps):
+            atomic_write_text(path, text)
 
 
 def _h5_array(val) -> np.ndarray:

@@ -44,6 +44,12 @@ class RunSummary:
     volume_balance: float | None = None   # final - initial - in + out: round-off when all is counted
     diagnostics: dict = field(default_factory=dict)
     errors: dict = field(default_factory=dict)   # against the case's reference (analysis.py)
+    pid: int | None = None                # the process that ran it, on `host`: a `running` run whose
+    host: str = ""                        # process is gone was killed (rundir.run_status)
+    process_started: str | None = None    # boot id and start time: tells the process from a later one of its pid
+    checks: dict = field(default_factory=dict)     # the failure checks' limits and what the run reached (monitor.py)
+    warnings: list = field(default_factory=list)   # what the run monitor said (slow progress, time step)
+    stop_signal: str | None = None        # SIGINT, SIGTERM...: what interrupted the run
 
     @property
     def completed(self) -> bool:
@@ -73,6 +79,8 @@ class RunSummary:
             data["volume_balance"] = balance
         if not data["diagnostics"]:
             del data["diagnostics"]
+        if data["stop_signal"] is None:
+            del data["stop_signal"]
         if not self.completed:   # errors are measured on completed runs only
             del data["errors"]
         return data

@@ -55,10 +55,12 @@ from .errors import CaseError, ResultsError
 from .method import method_names
 from .output import atomic_write_text, write_json
 from .results import find_series, interpolator, read_snapshot
+from .rundir import lock_folder, run_status
 from .summary import RunSummary, read_summary
 from .validation import DOTTED_KEY, check_keys, choice, parse_yaml, load_yaml
 
 SWEEP_KEYS = ("case", "method", "set", "vary", "reference", "out", "workers", "description")
+MAX_RUNS = 10_000   # points of one sweep: each is validated, run and written to its own folder
 NORMS = ("L1", "L2", "Linf", "E1")
 RESOLUTION_KEYS = ("particles.spacing", "particles.count")
 ROW_COLUMNS = ("status", "skipped", "spacing", "particles", "steps", "wall_seconds",
@@ -252,6 +254,10 @@ def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, refer
         shown = [format_value(v) for v in values]
         if len(set(shown)) != len(shown):
             _fail(f"vary {key}", f"repeats a value ({', '.join(shown)})")
+    runs = math.prod(len(v) for v in varied.values())
+    if runs > MAX_RUNS:
+        _fail("vary", f"gives {runs:.3g} runs (the product of {' x '.join(str(len(v)) for v in varied.values())} "
+              f"values); at most {MAX_RUNS}")
 
     method = method or data.get("method")
     if method is not None:
@@ -276,14 +282,15 @@ def _folder_name(values: dict) -> str:
     return re.sub(r"[^A-Za-z0-9._=,+\-]", "_", text)[:180]
 
 
-def expand(spec: SweepSpec, validate: bool = True) -> list[Point]:
-    """The points of the sweep in product order (last key fastest), each case validated."""
+def expand(spec: SweepSpec, validate: bool = True, check_memory: bool = True) -> list[Point]:
+    """The points of the sweep in product order (last key fastest), each case validated (with
+    `check_memory`, each must also fit in this machine's memory: not for runs sent to a cluster)."""
     keys = list(spec.vary)
     ref_override = [_override("reference", spec.reference)] if spec.reference is not None else []
     if validate:          # the case itself, then each varied key alone, so a bad key is named as such
         def problem(overrides):
             try:
-                load_case(spec.case_path, overrides, spec.method)
+                load_case(spec.case_path, overrides, spec.method, check_memory=check_memory)
             except CaseError as err:
                 return str(err)
             return None
@@ -308,7 +315,7 @@ def expand(spec: SweepSpec, validate: bool = True) -> list[Point]:
         case = None
         if validate:
             try:
-                case = load_case(spec.case_path, overrides, spec.method)
+                case = load_case(spec.case_path, overrides, spec.method, check_memory=check_memory)
             except CaseError as err:
                 _fail(f"run {name}", str(err))
         points.append(Point(index, values, name, overrides, spec.out_dir / name, case))
@@ -372,13 +379,27 @@ def row_of(task: dict, summary: RunSummary | None, status: str, skipped: bool = 
     return row
 
 
-def completed_summary(task: dict) -> RunSummary | None:
-    """The summary of a completed earlier run of this very point, else None."""
+def earlier_run(task: dict) -> tuple[RunSummary | None, str | None]:
+    """(the summary of a completed earlier run of this very point or None, a line on an earlier run found
+    `running`: still running, or left so by a process that is gone)."""
     out = Path(task["out_dir"])
     try:
         summary = read_summary(out)
     except ResultsError:
-        return None
+        return None, None
+    if not summary.completed:
+        return None, run_status(out, summary)
+    return completed_summary(task, summary), None
+
+
+def completed_summary(task: dict, summary: RunSummary | None = None) -> RunSummary | None:
+    """The summary of a completed earlier run of this very point, else None."""
+    out = Path(task["out_dir"])
+    if summary is None:
+        try:
+            summary = read_summary(out)
+        except ResultsError:
+            return None
     if not summary.completed:
         return None
     try:
@@ -506,7 +527,14 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, threads: int | None =
     """Run the sweep (or what `resume` finds missing), write sweep.csv / sweep.json, return the result."""
     points = points if points is not None else expand(spec)
     out = Path(spec.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    lock = lock_folder(out, "sweep folder")   # two sweeps in one folder would write each other's tables
+    try:
+        return _run_sweep(spec, points, out, workers, threads, scheduler, dask_cluster, resume, on_row)
+    finally:
+        lock.release()
+
+
+def _run_sweep(spec, points, out, workers, threads, scheduler, dask_cluster, resume, on_row) -> SweepResult:
     cache_dir = Path(os.environ.get("SHALLOWSIM_CACHE") or out / ".reference_cache")
     workers = workers or spec.workers or os.cpu_count() or 1
     if threads is None:
@@ -516,13 +544,17 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, threads: int | None =
     _prepare_references(points, cache_dir)
     rows: list[dict | None] = [None] * len(tasks)
     todo = []
+    messages = []
     for i, task in enumerate(tasks):
-        summary = completed_summary(task) if resume else None
+        summary, left = earlier_run(task) if resume else (None, None)
         if summary is not None:
             rows[i] = row_of(task, summary, "completed", skipped=True)
         else:
             todo.append(i)
-    messages = []
+            if left is not None:
+                messages.append(f"resume: run {task['name']} {left}" + ("; running it again" if "gone" in left else ""))
+    if not (scheduler or dask_cluster):
+        _check_memory_at_once([points[i] for i in todo], workers)
     if resume:
         messages.append(f"resume: {len(tasks) - len(todo)} of {len(tasks)} runs already completed, "
                         f"running {len(todo)}")
@@ -542,6 +574,18 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, threads: int | None =
     if interrupted:
         raise SweepInterrupted(result)
     return result
+
+
+def _check_memory_at_once(points: list[Point], workers: int) -> None:
+    """The `workers` largest runs side by side must fit in this machine's memory."""
+    estimates = sorted((p.case.memory for p in points if p.case is not None and p.case.memory is not None),
+                       key=lambda e: e.total, reverse=True)[:max(1, workers)]
+    if len(estimates) < 2 or estimates[0].available is None:
+        return
+    need = sum(e.total for e in estimates)
+    if need > estimates[0].available:
+        _fail("--workers", f"{len(estimates)} runs at once need about {need / 2 ** 30:.3g} GB, more than the "
+              f"{estimates[0].available / 2 ** 30:.3g} GB available; use fewer workers")
 
 
 class SweepInterrupted(KeyboardInterrupt):

@@ -191,11 +191,14 @@ def points(value, path: str, min_points: int, bound: float = MAX_COORDINATE) -> 
 def polygon(value, path: str) -> np.ndarray:
     """A simple polygon of >= 3 distinct vertices (a repeated closing vertex is dropped)."""
     v = points(value, path, 3)
-    if len(v) > 3 and np.allclose(v[0], v[-1]):
+    # "the same vertex" within round-off of the polygon's size (np.isclose's relative tolerance
+    # would merge vertices 1 m apart at UTM coordinates)
+    tol = 1e-12 * max(float(np.max(np.ptp(v, axis=0))), 1e-300)
+    if len(v) > 3 and np.all(np.abs(v[0] - v[-1]) <= tol):
         v = v[:-1]
-    elif np.allclose(v[0], v[-1]):
+    elif np.all(np.abs(v[0] - v[-1]) <= tol):
         fail(path, "needs at least 3 distinct vertices")
-    dup = np.nonzero(np.all(np.isclose(v, np.roll(v, -1, axis=0)), axis=1))[0]
+    dup = np.nonzero(np.all(np.abs(v - np.roll(v, -1, axis=0)) <= tol, axis=1))[0]
     if len(dup):
         fail(f"{path}[{dup[0]}]", "repeats the next vertex (zero-length edge)")
     # before the area test: a symmetric bow-tie has zero signed area but is a crossing, not a line

@@ -437,9 +437,10 @@ def test_interrupt_inside_a_write_leaves_valid_indexes(tmp_path, monkeypatch, st
     monkeypatch.setattr(output.meshio, "write", real_meshio_write)
     monkeypatch.setattr(output.h5py, "File", real_h5_file)
 
-    # the half-written file never took a real name; both indexes list the two finished steps
-    assert (tmp_path / f"s_00002.{stage}.tmp").exists()
-    assert not (tmp_path / "s_00002.h5").exists()
+    # the half-written file never took a real name (its temporary is gone too); both indexes list
+    # the two finished steps
+    assert not (tmp_path / f"s_00002.{stage}.tmp").exists()
+    assert not (tmp_path / "s_00002.h5").exists() and not (tmp_path / "s_00002.vtu").exists()
     entries = pvd_entries(tmp_path / "s.pvd")
     assert entries == [(0.0, "s_00000.vtu"), (0.5, "s_00001.vtu")]
     assert [g["time"] for g in xdmf_grids(tmp_path / "s.xdmf")] == [0.0, 0.5]

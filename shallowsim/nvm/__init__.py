@@ -27,6 +27,9 @@ from .parameters import PRESETS, NVMParameters
 from .seeding import seed_nodes
 
 CHANNEL_LANES = 4   # width, in spacings, of the channel a 1D case becomes
+# peak bytes per node of whole runs (benchmarks/bench_memory.py): 2 000 from 1e4 to 4e5 nodes;
+# with room for remaps, Qhull rebuilds and the cells' output
+_BYTES_PER_NODE = 3000.0
 
 
 class NVMSpec(MethodSpec):
@@ -99,6 +102,16 @@ class NVMSpec(MethodSpec):
         if limit > 0.5:
             case.warnings.append(f"nvm.cfl_limit = {limit:g} allows CFL above 0.5, beyond what the "
                                  "Lagrangian scheme is known to tolerate")
+
+    def particle_count(self, case) -> float:
+        """The lattice, the wall nodes and two buffer rows beyond each open edge."""
+        domain, spacing = case.domain, case.particles.spacing
+        perimeter = float(np.sum(np.linalg.norm(np.diff(np.vstack([domain.vertices, domain.vertices[:1]]), axis=0),
+                                                axis=1)))
+        return super().particle_count(case) + perimeter / spacing * (1 + 2 * bool(domain.open_edges))
+
+    def bytes_per_particle(self, case) -> float:
+        return _BYTES_PER_NODE
 
     def build(self, case):
         from .solver import NVMSolver   # the compiled modules load when a run is prepared, not at start-up

@@ -55,7 +55,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import Domain
-from ..method import Method
+from ..method import Method, describe_particle
 from ..state import ParticleState
 from . import geometry as geo
 from . import remap, walls
@@ -290,6 +290,14 @@ class NVMSolver(Method):
         """dt = CFL min_I sqrt(A_I) / max_I (c_I + |u_I|), on the Voronoi cell sizes (SPEC §3)."""
         signal = np.sqrt(self.g * state.depth) + np.linalg.norm(state.velocity, axis=1)
         return cfl * float(np.sqrt(np.min(self.cells.area))) / float(np.max(signal))
+
+    def time_step_cause(self, state) -> str:
+        """dt = CFL sqrt(min A) / max (c + |u|): the node of the smallest Voronoi cell and the fastest one."""
+        signal = np.sqrt(self.g * np.maximum(state.depth, 0.0)) + np.linalg.norm(state.velocity, axis=1)
+        small = int(np.argmin(self.cells.area))
+        fast = int(np.argmax(signal))
+        return (f"smallest cell {self.cells.area[small]:.3g} m^2 at {describe_particle(state, small).replace('particle', 'node')}; "
+                f"fastest signal {signal[fast]:.3g} m/s at {describe_particle(state, fast).replace('particle', 'node')}")
 
     def check(self, state) -> str | None:
         if not self.params.remap or self.buffers is not None:

@@ -9,9 +9,21 @@ solver.py      SPHSolver
 """
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
+from ..boundaries import OpenEdges
 from ..method import MethodSpec
 from ..validation import fail
+from .kernels import KERNELS, support
 from .parameters import PRESETS, SPHParameters
+
+# peak bytes per particle of whole runs (benchmarks/bench_memory.py, default settings, 46 neighbour
+# candidates in 2D): 920 at 1e4 particles, 800 at 1e5, 560 at 4e5; state and integrator copies
+# plus 12 bytes per candidate of the neighbour list and its pair loops, with a margin
+_BYTES_BASE, _BYTES_PER_CANDIDATE = 500.0, 14.0
+_LIST_GROWTH = 1.2   # as solver._GROWTH: variable l may grow this much before the list is rebuilt
 
 
 class SPHSpec(MethodSpec):
@@ -24,6 +36,32 @@ class SPHSpec(MethodSpec):
         if params.kernel == "gaussian_truncated" and params.smoothing_length == "variable":
             fail(f"{path}.kernel", "gaussian_truncated jumps at its cut-off, so l cannot follow the depth; "
                  "use it with smoothing_length: fixed (or use gaussian)")
+
+    def check_case(self, case) -> None:
+        # an inflow edge takes its state from the water next to it (J-): on a dry bed it lets in
+        # only what the few particles that cross carry (a sliver of the discharge)
+        for frame in OpenEdges(case.domain, case.particles.spacing, case.g).frames:
+            if frame.spec.kind != "inflow":
+                continue
+            probe = frame.origin + np.outer(frame.lanes, frame.tangent) + 0.5 * case.particles.spacing * frame.normal
+            if not np.any(case.initial.depth_at(probe, case.bed) > 0):
+                fail("domain.boundaries", f"sph needs water along inflow {frame.spec.name} at t = 0 (its boundary "
+                     "state comes from the water next to the edge)")
+
+    def particle_count(self, case) -> float:
+        """The lattice, plus the buffer rows beyond open edges."""
+        count = super().particle_count(case)
+        params, spacing = case.parameters, case.particles.spacing
+        layers = math.ceil(2.0 * support(KERNELS[params.kernel], params.kappa) * params.smoothing) + 1
+        for frame in OpenEdges(case.domain, spacing, case.g).frames:
+            count += layers * max(1, len(frame.lanes))
+        return count
+
+    def bytes_per_particle(self, case) -> float:
+        params = case.parameters
+        reach = support(KERNELS[params.kernel], params.kappa) * params.smoothing * _LIST_GROWTH
+        candidates = math.pi * reach * reach if case.dim == 2 else 2.0 * reach
+        return _BYTES_BASE + _BYTES_PER_CANDIDATE * candidates
 
     def build(self, case):
         from .solver import SPHSolver   # the compiled modules load when a run is prepared, not at start-up

@@ -18,7 +18,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.linalg import spsolve
 
 from ..geometry import Domain
-from ..method import Method
+from ..method import Method, describe_particle
 from . import kernels, pairs, walls
 from .buffers import ParticleBuffers
 from .seeding import seed
@@ -282,6 +282,15 @@ class SPHSolver(Method):
         """dt = CFL min_i l_i / max_i (c_i + |u_i|): the CFL on the smoothing length (SPEC §4)."""
         signal = np.sqrt(self.g * state.depth) + np.linalg.norm(state.velocity, axis=1)
         return cfl * float(np.min(state.arrays["smoothing_length"])) / float(np.max(signal))
+
+    def time_step_cause(self, state) -> str:
+        """dt = CFL min l / max (c + |u|): the particle of the smallest smoothing length and the fastest one."""
+        signal = np.sqrt(self.g * np.maximum(state.depth, 0.0)) + np.linalg.norm(state.velocity, axis=1)
+        small = int(np.argmin(state.arrays["smoothing_length"]))
+        fast = int(np.argmax(signal))
+        return (f"smallest smoothing length {state.arrays['smoothing_length'][small]:.3g} m at "
+                f"{describe_particle(state, small)}; fastest signal {signal[fast]:.3g} m/s at "
+                f"{describe_particle(state, fast)}")
 
     def constrain(self, state, velocity) -> int:
         """Reflect back any particle that crossed a wall (a safety net behind the ghosts).
