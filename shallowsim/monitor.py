@@ -199,10 +199,11 @@ class RunMonitor:
                       + ("; ".join(causes) if causes else "the machine is busier"))
 
     def _last_dt(self) -> float | None:
-        """The mean time step over the latest steps (one step shortened to hit an output time is no trend)."""
+        """The median time step over the latest steps (a step shortened to hit an output time is no trend)."""
         if len(self.recent) < 2:
             return None
-        return (self.recent[-1][1] - self.recent[0][1]) / (len(self.recent) - 1)
+        times = np.array([t for _, t in self.recent])
+        return float(np.median(np.diff(times)))
 
     def report(self) -> dict:
         """For summary.json: the limits used and what the run reached."""

@@ -100,6 +100,7 @@ class SeriesWriter:
         except OSError as err:
             raise OutputError(f"{self.directory}: {_cause(err)}") from None
         self.identity = (info.st_dev, info.st_ino)   # a folder removed and made again is not ours
+        self.folder_lost = False                     # removed or replaced: nothing more is written there
 
     def _remove_stale(self) -> None:
         """Delete files of an earlier run of the same series so no index points at old data.
@@ -133,10 +134,12 @@ class SeriesWriter:
         try:
             info = os.stat(self.directory)
         except FileNotFoundError:
+            self.folder_lost = True
             raise OutputError(f"the output folder {self.directory} was removed during the run") from None
         except OSError as err:
             raise OutputError(f"the output folder {self.directory}: {_cause(err)}") from None
         if (info.st_dev, info.st_ino) != self.identity:
+            self.folder_lost = True
             raise OutputError(f"the output folder {self.directory} was replaced during the run")
         try:
             present = {entry.name for entry in os.scandir(self.directory)}
@@ -250,6 +253,7 @@ class SeriesWriter:
         except OSError as err:
             _discard(*(tmp for tmp, _ in indexes))
             if not self.directory.exists():
+                self.folder_lost = True
                 raise OutputError(f"the output folder {self.directory} was removed during the run") from None
             raise OutputError(f"writing the indexes of {self.name} in {self.directory} failed: {_cause(err)}") from None
         self.steps = steps

@@ -89,6 +89,10 @@ class _Outputs:
     def times(self) -> list[float]:
         return self.particles.times
 
+    @property
+    def folder_lost(self) -> bool:
+        return self.particles.folder_lost or (self.cells is not None and self.cells.folder_lost)
+
 
 def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_warning=None) -> RunSummary:
     """Run to the end time; with `out_dir`, write the time series and summary.json there (without,
@@ -163,12 +167,13 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
         record = summary(result, result.status, message)
         if result.status == "completed":
             record.errors = reference_errors(case, method, state)
-        if summary_path is not None:
+        if summary_path is not None and not (outputs is not None and outputs.folder_lost):   # not ours any more
             try:
                 write_json(summary_path, record.to_dict())
-            except OSError as err:   # the folder went, the disk filled: the run did not leave its record
-                record.status, record.message = "failed", f"cannot write {summary_path}: {_cause(err)}"
-                record.errors = {}
+            except OSError as err:   # the disk filled: the run could not leave its record
+                if record.status != "failed":
+                    record.status, record.message = "failed", f"cannot write {summary_path}: {_cause(err)}"
+                    record.errors = {}
     return record
 
 

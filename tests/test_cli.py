@@ -19,10 +19,10 @@ from shallowsim.cli import main
 
 SMALL_RUN = ["dambreak_1d_sph", "--set", "particles.count=200", "--set", "time.end=2",
              "--set", "time.output_interval=1"]
-# a fixed step far above the CFL limit: the 1D dam break blows up at step 2 (t = 10 s),
-# after the outputs at t = 0 and 5 s
+# a fixed step far above the CFL limit (shortened to 1 s by the outputs): the 1D dam break blows up
+# and the run monitor stops it at step 4 (t = 4 s), after the outputs at t = 0, 1, 2 and 3 s
 FAILING_RUN = ["dambreak_1d_sph", "--set", "particles.count=200", "--set", "time.dt=5",
-               "--set", "time.end=50", "--set", "time.output_interval=5"]
+               "--set", "time.end=50", "--set", "time.output_interval=1"]
 
 BAD_CASE = """\
 name: bad
@@ -262,5 +262,8 @@ def test_script_numerical_failure_exit_1(tmp_path):
     proc = run_script("run", *FAILING_RUN, "--out", tmp_path / "out", "--quiet")
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.startswith("error: failed: step ") and proc.stderr.count("\n") == 1
+    # --quiet keeps the warnings (here: the fixed step is 12.6 x the stable one) and the one error line
+    lines = proc.stderr.strip().splitlines()
+    assert all(line.startswith("warning: ") for line in lines[:-1]) and "x the stable step" in lines[0]
+    assert lines[-1].startswith("error: failed: step ") and sum(line.startswith("error") for line in lines) == 1
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["status"].startswith("failed: ")
