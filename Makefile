@@ -29,6 +29,7 @@ bench: setup
 	$(BIN)/python benchmarks/bench_sph.py
 	$(BIN)/python benchmarks/bench_cases.py
 	$(BIN)/python benchmarks/bench_nvm.py
+	$(BIN)/python benchmarks/bench_memory.py
 
 validate: setup
 	$(BIN)/python benchmarks/validate.py --out validation

@@ -59,7 +59,7 @@ def main() -> None:
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}; whole runs of dambreak_channel_sph, {args.steps} steps, one thread")
     print(f"{'method':>6} {'N':>9} {'baseline MB':>11} {'peak MB':>8} {'B/particle':>10} "
-          f"{'estimate MB':>11} {'est. B/particle':>15} {'est. / (peak - base)':>20}")
+          f"{'estimate MB':>11} {'est. B/particle':>15} {'estimate / peak':>15}")
     for method in args.methods:
         for size in args.sizes:
             out = subprocess.run([sys.executable, __file__, "--one", method, str(size), "--steps", str(args.steps)],
@@ -68,11 +68,9 @@ def main() -> None:
                 print(f"{method:>6} {int(size):>9} failed: {out.stderr.strip().splitlines()[-1:]}")
                 continue
             r = json.loads(out.stdout.strip().splitlines()[-1])
-            grown = r["peak_MB"] - r["baseline_MB"]
             print(f"{method:>6} {r['N']:>9} {r['baseline_MB']:>11.0f} {r['peak_MB']:>8.0f} "
                   f"{r['bytes_per_particle']:>10.0f} {r['estimate_MB']:>11.0f} "
-                  f"{r['estimate_bytes_per_particle']:>15.0f} {r['estimate_MB'] / max(grown, 1e-9):>20.2f}",
-                  flush=True)
+                  f"{r['estimate_bytes_per_particle']:>15.0f} {r['estimate_MB'] / r['peak_MB']:>15.2f}", flush=True)
 
 
 if __name__ == "__main__":

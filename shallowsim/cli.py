@@ -344,6 +344,9 @@ def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, thre
     from . import sweep as sweeps   # the solver stack loads after argument parsing
     try:
         spec = sweeps.load_sweep(sweep_file, vary, overrides, method, reference, out_dir, workers)
+        runs = sweeps.run_count(spec)
+        if runs > 100 and not quiet:   # validating each run takes a moment: say so
+            click.echo(f"sweep {spec.name}: validating {runs} runs ...", err=True)
         points = sweeps.expand(spec, check_memory=not (scheduler or dask_cluster))
     except CaseError as err:
         _bad_input(err)

@@ -138,11 +138,11 @@ class RunMonitor:
             self.max_speed = max(self.max_speed, fastest)
             if fastest > self.speed_limit:
                 i = int(fluid[k])
-                basis = (f"checks.max_speed" if self.checks.max_speed is not None else
-                         f"{self.checks.speed_factor:g} x the fastest signal the initial state allows "
-                         f"({self.bounds.signal_speed:.3g} m/s)")
-                return (f"step {state.step}, t = {state.time:.6g} s: {_where(state, i)}: speed {fastest:.3g} m/s, "
-                        f"above {self.speed_limit:.3g} m/s ({basis}, depth {state.depth[i]:.3g} m): "
+                basis = ("checks.max_speed" if self.checks.max_speed is not None else
+                         f"{self.checks.speed_factor:g} x the fastest signal the initial state allows, "
+                         f"{self.bounds.signal_speed:.3g} m/s")
+                return (f"step {state.step}, t = {state.time:.6g} s: {_where(state, i)}: speed {fastest:.3g} m/s "
+                        f"(depth {state.depth[i]:.3g} m), above {self.speed_limit:.3g} m/s = {basis}: "
                         "the run is unstable")
         if self.bounds.closed and self.checks.energy_growth is not None and self.energy0:
             e = energy(state, self.g, self.bounds.lowest_bed)

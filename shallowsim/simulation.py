@@ -149,7 +149,7 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
         if out_dir is not None:
             lock = lock_folder(Path(out_dir))
             stack.callback(lock.release)
-            if lock.took_over:
+            if lock.took_over and lock.depth == 1:   # a caller that took the lock first has said it
                 warn(f"{out_dir}: took over the lock left by a run that is gone ({describe_owner(lock.took_over)})")
             summary_path = Path(out_dir) / "summary.json"
             try:

@@ -254,7 +254,7 @@ def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, refer
         shown = [format_value(v) for v in values]
         if len(set(shown)) != len(shown):
             _fail(f"vary {key}", f"repeats a value ({', '.join(shown)})")
-    runs = math.prod(len(v) for v in varied.values())
+    runs = math.prod(len(v) for v in varied.values())   # as run_count(spec)
     if runs > MAX_RUNS:
         _fail("vary", f"gives {runs:.3g} runs (the product of {' x '.join(str(len(v)) for v in varied.values())} "
               f"values); at most {MAX_RUNS}")
@@ -275,6 +275,11 @@ def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, refer
     out_dir = Path(out) if out else Path(data["out"]) if isinstance(data.get("out"), str) else Path("runs") / name
     return SweepSpec(name, case_path, method, fixed, varied, case_ref, file_ref, out_dir, n_workers,
                      str(data.get("description") or ""))
+
+
+def run_count(spec: SweepSpec) -> int:
+    """How many runs the sweep makes (the product of its varied keys' values)."""
+    return math.prod(len(v) for v in spec.vary.values())
 
 
 def _folder_name(values: dict) -> str:

@@ -46,9 +46,9 @@ def test_nvm_far_above_the_stable_step_fails_and_keeps_its_outputs(tmp_path):
     assert result.exit_code == 1, result.stderr
     assert "warning: time.dt = 2 s is" in result.stderr and "x the stable step at CFL 1" in result.stderr
     last = result.stderr.strip().splitlines()[-1]
-    assert re.fullmatch(r"error: failed: step \d+, t = [\d.]+ s: particle \d+ at \(.+\): speed .* m/s, above "
-                        r"[\d.e+]+ m/s \(10 x the fastest signal the initial state allows .*\): the run is unstable",
-                        last), last
+    assert re.fullmatch(r"error: failed: step \d+, t = [\d.]+ s: particle \d+ at \(.+\): speed .* m/s \(depth .* m\), "
+                        r"above [\d.e+]+ m/s = 10 x the fastest signal the initial state allows, [\d.]+ m/s: "
+                        r"the run is unstable", last), last
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == last[len("error: "):]
     assert summary["checks"]["max_speed"] > summary["checks"]["speed_limit"]

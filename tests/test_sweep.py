@@ -127,6 +127,30 @@ def test_resume_runs_only_the_missing_runs(local_sweep, tmp_path):
     assert [r["skipped"] for r in json.loads((copy / "sweep.json").read_text())["rows"]] == [True] * 3
 
 
+def test_resume_reruns_a_run_left_running_by_a_process_that_is_gone(local_sweep, tmp_path):
+    """A point whose summary says `running` while its process is gone (killed) is said so and run again."""
+    import subprocess
+    import sys
+    out, _ = local_sweep
+    copy = tmp_path / "killed"
+    shutil.copytree(out, copy)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()                                                          # a pid that no longer runs
+    left = copy / "particles.spacing=2" / "summary.json"
+    summary = json.loads(left.read_text())
+    summary.update(status="running", pid=dead.pid, process_started=None)
+    left.write_text(json.dumps(summary))
+    (tmp_path / "s.yaml").write_text(SWEEP_YAML)
+    result = CliRunner().invoke(main, ["sweep", str(tmp_path / "s.yaml"), "--out", str(copy), "--resume",
+                                       "--workers", "1", "--threads", "1"])
+    assert result.exit_code == 0, result.output
+    assert (f"resume: run particles.spacing=2 says running, but its process (pid {dead.pid} on host "
+            in result.stderr) and "is gone: it was killed or crashed" in result.stderr
+    assert "running it again" in result.stderr
+    rows = json.loads((copy / "sweep.json").read_text())["rows"]
+    assert [r["skipped"] for r in rows] == [True, True, False] and rows[2]["status"] == "completed"
+
+
 def test_a_failed_run_is_reported_in_its_row(tmp_path):
     result = CliRunner().invoke(main, ["sweep", "dambreak_1d_sph", "--vary", "time.max_steps=20,100000",
                                        "--set", "time.end=4", "--set", "time.output_interval=2",
