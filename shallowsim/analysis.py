@@ -123,7 +123,8 @@ def norms(error, weights=None) -> dict:
     """L1, L2 (weighted means, weights normalised to sum 1) and Linf of an error sample."""
     e = np.asarray(error, dtype=float)
     w = np.ones_like(e) if weights is None else np.asarray(weights, dtype=float)
-    w = w / np.sum(w)
+    total = float(np.sum(w))
+    w = w / total if total > 0 else np.full_like(e, 1.0 / max(len(e), 1))   # a window of zero width (t = 0+)
     return {"L1": float(np.sum(w * np.abs(e))), "L2": float(np.sqrt(np.sum(w * e * e))),
             "Linf": float(np.max(np.abs(e)))}
 

@@ -130,8 +130,8 @@ class _Commands(click.Group):
             _interrupted("")
         except KeyboardInterrupt:
             _interrupted("")
-        except BrokenPipeError:   # the reader went away: nothing more to say
-            sys.stderr.close()
+        except BrokenPipeError:   # the reader went away (`shallowsim cases | head -1`): nothing more to say
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # so the exit's flush cannot fail
             sys.exit(EXIT_OK)
 
 
@@ -340,7 +340,16 @@ def sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, thre
     """Run a convergence sweep: SWEEP is a sweep file, or a case with --vary; writes sweep.csv / sweep.json."""
     # the parent only waits on its workers: SIGTERM ends the sweep as Ctrl-C does (the running runs
     # are told to stop, the tables of what finished are written)
-    signal.signal(signal.SIGTERM, _terminate_as_interrupt)
+    previous = signal.signal(signal.SIGTERM, _terminate_as_interrupt)
+    try:
+        _sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, threads, scheduler, dask_cluster,
+               resume, quiet)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _sweep(sweep_file, vary, method, overrides, reference, out_dir, workers, threads, scheduler, dask_cluster,
+           resume, quiet):
     from . import sweep as sweeps   # the solver stack loads after argument parsing
     try:
         spec = sweeps.load_sweep(sweep_file, vary, overrides, method, reference, out_dir, workers)

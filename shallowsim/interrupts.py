@@ -7,8 +7,8 @@ its index; a flag is read where the state and the files are whole.
         ...                       # seeding, the time loop (it checks stop.requested after each step)
     if stop.requested: sys.exit(stop.exit_status)
 
-A second signal while the first is pending stops the process at once (the run's summary.json then
-still says `running`; `shallowsim plot` and `sweep --resume` see that its process is gone). Signals
+The same signal again while the first is pending stops the process at once (the run's summary.json
+then still says `running`; `shallowsim plot` and `sweep --resume` see that its process is gone). Signals
 the user set to be ignored (nohup, background jobs) stay ignored. Handlers can only be installed in
 the main thread; elsewhere (a Dask worker's thread) no signal reaches the run anyway.
 
@@ -66,8 +66,10 @@ def stop_on_signals(notice: Callable[[int], None] | None = None):
 
     def handler(signum, frame):
         if request.signum is not None:
-            os.write(2, f"\n{signal.Signals(signum).name} again: stopping at once\n".encode())
-            os._exit(128 + signum)
+            if signum == request.signum:   # the same signal twice: the user insists
+                os.write(2, f"\n{signal.Signals(signum).name} again: stopping at once\n".encode())
+                os._exit(128 + signum)
+            return   # another one (a sweep forwarding SIGTERM after the terminal's SIGINT): already stopping
         request.signum = signum
         if request.notice is not None:
             request.notice(signum)

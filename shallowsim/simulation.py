@@ -166,7 +166,8 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
         message = "" if result.status == "completed" else result.message
         record = summary(result, result.status, message)
         if result.status == "completed":
-            record.errors = reference_errors(case, method, state)
+            with np.errstate(invalid="ignore", divide="ignore"):   # a run of zero length has empty windows
+                record.errors = reference_errors(case, method, state)
         if summary_path is not None and not (outputs is not None and outputs.folder_lost):   # not ours any more
             try:
                 write_json(summary_path, record.to_dict())

@@ -420,6 +420,9 @@ def completed_summary(task: dict, summary: RunSummary | None = None) -> RunSumma
 
 # --------------------------------------------------------------------------- execution
 def _init_worker(threads: int | None):
+    # the terminal's Ctrl-C reaches every process of the group: a worker leaves it to the parent, which
+    # tells the running runs to stop with SIGTERM (their handlers then end them after the step)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if threads:
         numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
 
@@ -461,6 +464,7 @@ def _execute_pool(tasks, workers, done):
     threads = tasks[0].get("threads") if tasks else None
     pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_worker, initargs=(threads,))
+    futures = {}
     try:
         futures = {pool.submit(run_point, task): i for i, task in enumerate(tasks)}
         for fut in as_completed(futures):
@@ -473,12 +477,23 @@ def _execute_pool(tasks, workers, done):
                 row = failed_row(tasks[i], f"failed: {type(err).__name__}: {err}")
             done(i, row)
     except KeyboardInterrupt:
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in list(getattr(pool, "_processes", {}).values()):   # the running ones end as interrupted
+        # the running runs end after their step as interrupted (SIGTERM: a worker that already has the
+        # terminal's SIGINT is not made to stop at once by a second one), the others are cancelled
+        running = list((getattr(pool, "_processes", None) or {}).values())
+        for fut in futures:
+            fut.cancel()   # the ones not started
+        for proc in running:
             try:
-                os.kill(proc.pid, signal.SIGINT)
-            except (OSError, AttributeError):
+                os.kill(proc.pid, signal.SIGTERM)
+            except OSError:
                 pass
+        pool.shutdown(wait=True, cancel_futures=True)
+        for fut, i in futures.items():   # what the stopped runs report goes in the tables
+            if fut.done() and not fut.cancelled() and fut.exception() is None:
+                try:
+                    done(i, fut.result())
+                except KeyboardInterrupt:
+                    pass
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)

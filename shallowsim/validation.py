@@ -85,6 +85,7 @@ MAX_SPEED = 1e4         # m/s: velocities (a dam break 1e4 m deep runs at 600 m/
 MAX_TIME = 1e10         # s: end, step and output times (three centuries)
 MAX_DISCHARGE = 1e7     # m^2/s per unit width of an edge
 MAX_PARTICLES = 2e7     # particles or nodes of one run
+MAX_POLYGON_VERTICES = 10_000   # the walls of a domain are treated edge by edge
 
 
 # --------------------------------------------------------------------------- values
@@ -191,6 +192,8 @@ def points(value, path: str, min_points: int, bound: float = MAX_COORDINATE) -> 
 def polygon(value, path: str) -> np.ndarray:
     """A simple polygon of >= 3 distinct vertices (a repeated closing vertex is dropped)."""
     v = points(value, path, 3)
+    if len(v) > MAX_POLYGON_VERTICES:
+        fail(path, f"has {len(v)} vertices; at most {MAX_POLYGON_VERTICES} (simplify the outline)")
     # "the same vertex" within round-off of the polygon's size (np.isclose's relative tolerance
     # would merge vertices 1 m apart at UTM coordinates)
     tol = 1e-12 * max(float(np.max(np.ptp(v, axis=0))), 1e-300)

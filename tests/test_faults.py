@@ -420,3 +420,36 @@ def test_several_workers_must_fit_side_by_side(monkeypatch, tmp_path):
         p.case.memory.available = int(1.2 * p.case.memory.total)   # each alone fits, both together do not
     with pytest.raises(CaseError, match=r"^--workers: 2 runs at once need about .* use fewer workers"):
         sweeps.run_sweep(spec, workers=2, points=points)
+
+
+# --------------------------------------------------------------------------- sweeps
+def test_sigterm_ends_a_sweep_and_its_running_runs(tmp_path):
+    out = tmp_path / "sweep"
+    proc = start("sweep", NAME, "--vary", "particles.count=2500,2600", "--set", "time.end=30",
+                 "--set", "time.output_interval=0.25", "--out", out, "--workers", "2", "--quiet")
+    folders = [out / "particles.count=2500", out / "particles.count=2600"]
+    assert wait_for(lambda: all(vtu_count(f) >= 2 for f in folders), proc)
+    proc.send_signal(signal.SIGTERM)
+    code, err = finish(proc)
+    assert code == 143 and "Traceback" not in err, err
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    assert all(r["status"].startswith("interrupted") for r in rows), [r["status"] for r in rows]
+    for folder in folders:
+        assert summary_of(folder)["status"].startswith("interrupted")
+        assert_valid_series(folder)
+    assert not (out / LOCK_NAME).exists()
+
+
+def test_a_second_sweep_into_the_same_folder_is_refused(tmp_path):
+    from shallowsim import sweep as sweeps
+    holder = subprocess.Popen([sys.executable, "-c", "import time; from shallowsim.rundir import lock_folder; "
+                               f"lock_folder({str(tmp_path / 'sw')!r}); print('held', flush=True); time.sleep(600)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        spec = sweeps.load_sweep("dambreak_1d_sph", ["particles.count=100,200"], out=str(tmp_path / "sw"))
+        with pytest.raises(CaseError, match=r"^sweep folder .*: another run is writing there"):
+            sweeps.run_sweep(spec, workers=1)
+    finally:
+        holder.kill()
+        holder.wait()

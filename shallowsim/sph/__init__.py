@@ -24,6 +24,7 @@ from .parameters import PRESETS, SPHParameters
 # plus 12 bytes per candidate of the neighbour list and its pair loops, with a margin
 _BYTES_BASE, _BYTES_PER_CANDIDATE = 500.0, 14.0
 _LIST_GROWTH = 1.2   # as solver._GROWTH: variable l may grow this much before the list is rebuilt
+_MANY_WALLS = 200    # wall edges beyond which the ghosts' per-edge loop dominates a step (0.25 ms per edge measured)
 
 
 class SPHSpec(MethodSpec):
@@ -38,6 +39,11 @@ class SPHSpec(MethodSpec):
                  "use it with smoothing_length: fixed (or use gaussian)")
 
     def check_case(self, case) -> None:
+        walls = sum(kind == "wall" for kind in case.domain.edge_kinds) if case.dim == 2 else 0
+        if walls > _MANY_WALLS:   # slow, not wrong: say so before the run crawls
+            case.warnings.append(f"domain.polygon: sph mirrors each of the {walls} wall edges in Python at every "
+                                 f"step (about {walls * 0.25:.0f} ms per step per 1 000 particles); simplify the "
+                                 "outline if you can")
         # an inflow edge takes its state from the water next to it (J-): on a dry bed it lets in
         # only what the few particles that cross carry (a sliver of the discharge)
         for frame in OpenEdges(case.domain, case.particles.spacing, case.g).frames:
