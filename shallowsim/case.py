@@ -29,7 +29,7 @@ from .validation import (MAX_COORDINATE, MAX_DISCHARGE, MAX_LEVEL, MAX_PARTICLES
                          points, polygon, vector)
 
 __all__ = ["Case", "CaseError", "TimeSpec", "ParticleSpec", "ReferenceSpec", "REFERENCE_KINDS", "MemoryEstimate",
-           "load_case", "parse_case", "memory_estimate", "apply_overrides", "load_yaml"]
+           "load_case", "parse_case", "memory_estimate", "describe_bytes", "apply_overrides", "load_yaml"]
 
 
 # --------------------------------------------------------------------------- typed sections
@@ -616,6 +616,7 @@ class MemoryEstimate:
     bytes_per_particle: float
     available: int | None          # what the machine (container, ulimit -v) still gives, None if unknown
     process: float = PROCESS_BYTES
+    disk: float = 0.0              # bytes the outputs will take (every output time)
 
     @property
     def total(self) -> float:
@@ -632,6 +633,11 @@ class MemoryEstimate:
                 f" + {_bytes(self.process)} for the process; {have})")
 
 
+def describe_bytes(n: float) -> str:
+    """1.2 GB, 35 MB, 800 B."""
+    return _bytes(n)
+
+
 def _bytes(n: float) -> str:
     for unit, size in (("GB", 2 ** 30), ("MB", 2 ** 20), ("KB", 2 ** 10)):
         if n >= size:
@@ -641,7 +647,9 @@ def _bytes(n: float) -> str:
 
 def memory_estimate(case: Case) -> MemoryEstimate:
     spec = method_spec(case.method)
-    return MemoryEstimate(float(spec.particle_count(case)), float(spec.bytes_per_particle(case)), available_memory())
+    particles = float(spec.particle_count(case))
+    disk = len(case.time.output_times()) * particles * float(spec.bytes_per_output(case))
+    return MemoryEstimate(particles, float(spec.bytes_per_particle(case)), available_memory(), disk=disk)
 
 
 def _check_memory(case: Case) -> None:

@@ -6,6 +6,7 @@ line naming the key), 128 + the signal when a signal stopped it (130 SIGINT, 143
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import sys
 import time
@@ -185,6 +186,7 @@ def run(case, out_dir, method, overrides, threads, quiet):
             if lock.took_over:
                 click.echo(f"warning: --out {out}: took over the lock left by a run that is gone "
                            f"({describe_owner(lock.took_over)})", err=True)
+            _warn_disk(case_obj, out)
             try:
                 prepared = api.prepare(case_obj)
             except CaseError as err:
@@ -222,6 +224,20 @@ def run(case, out_dir, method, overrides, threads, quiet):
         sys.exit(128 + signal.Signals[summary.stop_signal].value if summary.stop_signal in signal.Signals.__members__
                  else EXIT_INTERRUPTED)
     sys.exit(EXIT_FAILED)
+
+
+def _warn_disk(case_obj, out: Path) -> None:
+    """Say before the run when its outputs will not fit on the disk (it would stop when the disk fills)."""
+    from .case import describe_bytes   # with the solver stack, loaded by the caller
+    try:
+        free = shutil.disk_usage(out).free
+    except OSError:
+        return
+    need = case_obj.memory.disk if case_obj.memory is not None else 0.0
+    if need > free:
+        click.echo(f"warning: --out {out}: the outputs need about {describe_bytes(need)}, the disk has "
+                   f"{describe_bytes(free)} free; the run will stop when it is full (fewer outputs: "
+                   "time.output_interval)", err=True)
 
 
 def numba_threads(threads: int) -> None:
@@ -268,6 +284,7 @@ def check(case, method, overrides):
             _interrupted("during the check")
     if stop.requested:
         _interrupted(f"by {stop.name} during the check", stop.exit_status)
+    from .case import describe_bytes   # with the solver stack, loaded above
     c, st = case_obj, prepared.state
     lo, hi = c.domain.bounds
     times = c.time.output_times()
@@ -282,7 +299,8 @@ def check(case, method, overrides):
                            f"CFL {c.time.cfl:g}, first dt {dt:.4g} s") + f", integrator {c.time.integrator}"),
             ("outputs", f"{len(times)} " + (f"(every {c.time.output_interval:g} s to {c.time.end:g} s)"
                                             if c.time.output_interval is not None else
-                                            f"(at t = {_list_times(times)} s)"))]
+                                            f"(at t = {_list_times(times)} s)")
+             + (f", about {describe_bytes(c.memory.disk)} on disk" if c.memory is not None else ""))]
     rows.append((c.method, prepared.method.describe()))
     if c.reference is not None:
         rows.append(("reference", c.reference.kind))

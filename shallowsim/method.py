@@ -159,6 +159,11 @@ class MethodSpec:
         (benchmarks/bench_memory.py)."""
         return 4000.0
 
+    def bytes_per_output(self, case) -> float:
+        """Disk bytes per particle of one output time: the VTU and the HDF5 file of the point data
+        (nine fields, geometry, topology: about 120 bytes each uncompressed)."""
+        return 240.0
+
     def build(self, case) -> Method:
         """The solver for a validated case."""
         raise NotImplementedError

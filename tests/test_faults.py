@@ -453,3 +453,17 @@ def test_a_second_sweep_into_the_same_folder_is_refused(tmp_path):
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_outputs_that_will_not_fit_on_the_disk_are_said_before_the_run(tmp_path, monkeypatch):
+    from collections import namedtuple
+    from shallowsim import cli
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(cli.shutil, "disk_usage", lambda path: usage(10 ** 6, 10 ** 6 - 1000, 1000))
+    result = CliRunner().invoke(main, ["run", "dambreak_1d_sph", "--set", "particles.count=200", "--set", "time.end=1",
+                                       "--out", str(tmp_path / "out"), "--quiet"])
+    assert result.exit_code == 0
+    assert "warning: --out" in result.stderr and "the outputs need about" in result.stderr
+    assert "the disk has 1000 B free" in result.stderr
+    check = CliRunner().invoke(main, ["check", "dambreak_1d_sph"])
+    assert "on disk" in next(l for l in check.stdout.splitlines() if l.strip().startswith("outputs:"))

@@ -113,6 +113,10 @@ class NVMSpec(MethodSpec):
     def bytes_per_particle(self, case) -> float:
         return _BYTES_PER_NODE
 
+    def bytes_per_output(self, case) -> float:
+        """The particles' VTU and HDF5, and the cells' VTU (a polygon of about 7 vertices per node)."""
+        return super().bytes_per_output(case) + 250.0
+
     def build(self, case):
         from .solver import NVMSolver   # the compiled modules load when a run is prepared, not at start-up
         return NVMSolver(case.parameters, case.domain, case.bed, case.g, case.particles.spacing)
