@@ -121,7 +121,8 @@ MOMENTS = {
 
 
 @pytest.mark.parametrize("moment, sig", [(moment, signal.SIGINT) for moment in MOMENTS]
-                         + [("mid-run (5 outputs written)", signal.SIGTERM), ("seeded (summary says running)", signal.SIGTERM)],
+                         + [("mid-run (5 outputs written)", signal.SIGTERM),
+                            pytest.param("seeded (summary says running)", signal.SIGTERM, marks=pytest.mark.slow)],
                          ids=lambda v: v.name if isinstance(v, signal.Signals) else v.split(" (")[0])
 def test_a_signal_at_any_moment_ends_the_run_cleanly(tmp_path, moment, sig):
     out = tmp_path / "out"
@@ -207,6 +208,7 @@ def test_sigkill_leaves_running_which_plot_and_the_next_run_recognise(tmp_path):
     assert_valid_series(out)
 
 
+@pytest.mark.slow
 def test_a_second_signal_stops_at_once(tmp_path):
     out = tmp_path / "out"
     proc = start("run", *LONG_SPH, "--out", out)
@@ -401,6 +403,7 @@ def test_check_prints_the_memory_estimate():
     assert "particles x" in line and "available" in line
 
 
+@pytest.mark.slow
 def test_an_address_space_limit_refuses_a_big_run_with_exit_2():
     limit = 3 * 2 ** 30
 

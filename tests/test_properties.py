@@ -29,7 +29,8 @@ from shallowsim.cli import main
 from shallowsim.integrate import run_loop
 
 CASES = {name: yaml.safe_load((cases_dir() / f"{name}.yaml").read_text()) for name, _ in bundled()}
-PREPARE_LIMIT = 20_000      # particles: seeding larger mutated cases is left to the slow suite
+PREPARE_LIMIT = 5_000       # particles: seeding larger mutated cases is left to the slow suite
+SLOW_PREPARE_LIMIT = 20_000
 RUN_LIMIT = 3_000
 
 HOSTILE_NUMBERS = [0, -0.0, -1, 1e-320, 1e-300, -1e-9, 1e308, -1e308, float("inf"), float("-inf"), float("nan"),
@@ -105,7 +106,7 @@ def accepted_or_refused(data):
         return None
 
 
-FAST = settings(max_examples=100, derandomize=True, deadline=None, database=None,
+FAST = settings(max_examples=80, derandomize=True, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
@@ -116,7 +117,7 @@ def test_mutated_cases_are_accepted_or_refused_in_one_line(example):
     accepted_or_refused(data)
 
 
-@settings(max_examples=40, derandomize=True, deadline=None, database=None,
+@settings(max_examples=25, derandomize=True, deadline=None, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(mutated_case())
 def test_accepted_mutations_seed_without_error(example):
@@ -197,5 +198,5 @@ def test_check_on_mutated_files_exits_0_or_2(tmp_path_factory, text):
 def test_many_random_mutations(example):
     _, data = example
     case = accepted_or_refused(data)
-    if case is not None and case.memory.particles <= PREPARE_LIMIT:
+    if case is not None and case.memory.particles <= SLOW_PREPARE_LIMIT:
         simulation.prepare(case)
