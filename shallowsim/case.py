@@ -21,14 +21,17 @@ from .catalog import resolve
 from .boundaries import OpenEdge
 from .errors import CaseError
 from .geometry import Domain
+from .machine import available_memory
 from .method import method_names, method_spec
+from .monitor import ChecksSpec
 from .probes import EnvelopeSpec, Gauge, ProbeSpec, Section
 from .reference import BUMP_FLOWS
-from .validation import (apply_overrides, check_keys, choice, fail, kind_of, load_yaml, mapping, number,
+from .validation import (MAX_COORDINATE, MAX_DISCHARGE, MAX_LEVEL, MAX_PARTICLES, MAX_SPEED, MAX_TIME, MIN_EXTENT,
+                         apply_overrides, check_keys, check_name, choice, fail, input_file, kind_of, load_yaml, mapping, number,
                          points, polygon, vector)
 
-__all__ = ["Case", "CaseError", "TimeSpec", "ParticleSpec", "ReferenceSpec", "REFERENCE_KINDS", "load_case",
-           "parse_case", "apply_overrides", "load_yaml"]
+__all__ = ["Case", "CaseError", "TimeSpec", "ParticleSpec", "ReferenceSpec", "REFERENCE_KINDS", "MemoryEstimate",
+           "load_case", "parse_case", "memory_estimate", "describe_bytes", "apply_overrides", "load_yaml"]
 
 
 # --------------------------------------------------------------------------- typed sections
@@ -85,10 +88,12 @@ class Case:
     manning: float | fields.Field     # Manning's n: a number or a field of it (regions, raster)
     reference: ReferenceSpec | None
     options: dict = field(default_factory=dict)    # method name -> its parameters (every registered method)
+    checks: ChecksSpec = field(default_factory=ChecksSpec)   # the failure checks' and warnings' thresholds
     source_path: Path | None = None
     raw: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)   # accepted but worth saying (printed by the CLI)
     probes: ProbeSpec = field(default_factory=ProbeSpec)   # gauges, sections, envelopes
+    memory: Any = None                             # MemoryEstimate, before seeding
 
     @property
     def dim(self) -> int:
@@ -108,7 +113,7 @@ class Case:
 
 # --------------------------------------------------------------------------- helpers
 _TOP_KEYS = ("name", "description", "method", "time", "domain", "particles", "bed", "initial",
-             "physics", "reference", "output", "gauges", "sections", "envelopes")   # and one section per registered method
+             "physics", "reference", "checks", "output", "gauges", "sections", "envelopes")   # and one section per registered method
 
 
 # --------------------------------------------------------------------------- sections
@@ -116,9 +121,9 @@ def _parse_time(d: dict) -> TimeSpec:
     t = mapping(d.get("time"), "time") if "time" in d else fail("time", "is required")
     check_keys(t, "time", ("end", "cfl", "dt", "output_interval", "output_times", "integrator",
                             "newmark_beta", "newmark_gamma", "max_steps", "gauge_interval"))
-    end = number(t, "end", "time", required=True, exclusive_minimum=0)
+    end = number(t, "end", "time", required=True, exclusive_minimum=0, maximum=MAX_TIME)
     cfl = number(t, "cfl", "time", exclusive_minimum=0, maximum=2.0)
-    dt = number(t, "dt", "time", exclusive_minimum=0)
+    dt = number(t, "dt", "time", exclusive_minimum=0, maximum=MAX_TIME)
     if cfl is not None and dt is not None:
         fail("time", "give either cfl or dt, not both")
     if cfl is None and dt is None:
@@ -127,21 +132,43 @@ def _parse_time(d: dict) -> TimeSpec:
     if "output_times" in t:
         if "output_interval" in t:
             fail("time", "give either output_interval or output_times, not both")
+        if isinstance(t["output_times"], list) and len(t["output_times"]) > 100000:
+            fail("time.output_times", f"lists {len(t['output_times'])} times; at most 100000")
         output_list = [float(v) for v in vector(t["output_times"], "time.output_times")]
         bad = [v for v in output_list if not 0 < v <= end]
         if bad:
             fail("time.output_times", f"times must lie in (0, time.end = {end:g}], got {bad[0]:g}")
         interval = None
     else:
-        interval = number(t, "output_interval", "time", end / 10.0, exclusive_minimum=0)
+        interval = number(t, "output_interval", "time", end / 10.0, exclusive_minimum=0, maximum=MAX_TIME)
         # an interval beyond the end (a shortened run: --set time.end=...) writes the start and the end
         if end / interval > 100000:
             fail("time.output_interval", f"gives {end / interval:.0f} outputs; at most 100000")
     beta = number(t, "newmark_beta", "time", 0.0, minimum=0, maximum=0.5)
     gamma = number(t, "newmark_gamma", "time", 0.5, minimum=0.5, maximum=1.0)
     return TimeSpec(end, cfl, dt, interval, choice(t, "integrator", "time", ("newmark", "euler"), "newmark"),
-                    beta, gamma, number(t, "max_steps", "time", 10_000_000, minimum=1, integer=True),
-                    output_list, number(t, "gauge_interval", "time", None, exclusive_minimum=0))
+                    beta, gamma, number(t, "max_steps", "time", 10_000_000, minimum=1, maximum=1e12, integer=True),
+                    output_list, number(t, "gauge_interval", "time", None, exclusive_minimum=0, maximum=MAX_TIME))
+
+
+def _parse_checks(d: dict) -> ChecksSpec:
+    """The `checks:` section: when a run counts as failed, and when it warns (monitor.py)."""
+    c = mapping(d.get("checks") or {}, "checks")
+    check_keys(c, "checks", ("speed_factor", "max_speed", "energy_growth", "dt_warning", "dt_failure",
+                             "slow_warning"))
+    base = ChecksSpec()
+    energy_off = "energy_growth" in c and (c["energy_growth"] is None or c["energy_growth"] is False)   # null: off
+    spec = ChecksSpec(
+        speed_factor=number(c, "speed_factor", "checks", base.speed_factor, minimum=1, maximum=1e6),
+        max_speed=number(c, "max_speed", "checks", None, exclusive_minimum=0, maximum=1e8),
+        energy_growth=None if energy_off else number(c, "energy_growth", "checks", base.energy_growth, minimum=0,
+                                                     maximum=1e6),
+        dt_warning=number(c, "dt_warning", "checks", base.dt_warning, exclusive_minimum=0, maximum=1),
+        dt_failure=number(c, "dt_failure", "checks", base.dt_failure, minimum=0, maximum=1),
+        slow_warning=number(c, "slow_warning", "checks", base.slow_warning, exclusive_minimum=1, maximum=1e9))
+    if spec.dt_failure >= spec.dt_warning:
+        fail("checks.dt_failure", f"must be below checks.dt_warning ({spec.dt_warning:g}), got {spec.dt_failure:g}")
+    return spec
 
 
 def _parse_domain(d: dict) -> Domain:
@@ -153,9 +180,11 @@ def _parse_domain(d: dict) -> Domain:
               + (f", got {' and '.join(given)}" if given else ""))
     kind = given[0]
     if kind == "interval":
-        a, b = vector(dom["interval"], "domain.interval", 2)
+        a, b = vector(dom["interval"], "domain.interval", 2, MAX_COORDINATE)
         if not b > a:
             fail("domain.interval", f"must be [start, end] with end > start, got [{a:g}, {b:g}]")
+        if b - a < MIN_EXTENT:
+            fail("domain.interval", f"is {b - a:g} m long; a domain must be at least {MIN_EXTENT:g} m")
         domain = Domain.interval(a, b)
     elif kind == "rectangle":
         r = mapping(dom["rectangle"], "domain.rectangle")
@@ -163,13 +192,19 @@ def _parse_domain(d: dict) -> Domain:
         for k in ("x", "y"):
             if k not in r:
                 fail(f"domain.rectangle.{k}", "is required ([min, max])")
-        x0, x1 = vector(r["x"], "domain.rectangle.x", 2)
-        y0, y1 = vector(r["y"], "domain.rectangle.y", 2)
+        x0, x1 = vector(r["x"], "domain.rectangle.x", 2, MAX_COORDINATE)
+        y0, y1 = vector(r["y"], "domain.rectangle.y", 2, MAX_COORDINATE)
         if not (x1 > x0 and y1 > y0):
             fail("domain.rectangle", "needs x = [min, max] and y = [min, max] with max > min")
+        for axis, width in (("x", x1 - x0), ("y", y1 - y0)):
+            if width < MIN_EXTENT:
+                fail(f"domain.rectangle.{axis}", f"is {width:g} m wide; a domain must be at least {MIN_EXTENT:g} m")
         vertices = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     else:
         vertices = polygon(dom["polygon"], "domain.polygon")
+        widths = np.ptp(vertices, axis=0)
+        if widths.min() < MIN_EXTENT:
+            fail("domain.polygon", f"is {widths.min():g} m across; a domain must be at least {MIN_EXTENT:g} m")
     if kind == "interval":
         nedges = 2
     else:
@@ -227,13 +262,18 @@ def _open_edge_settings(item: dict, path: str, edge_kind: str) -> dict:
             if (not isinstance(table, list) or len(table) < 2
                     or not all(isinstance(row, list) and len(row) == 2 for row in table)):
                 fail(f"{path}.hydrograph", "must be a list of at least two [t, q] pairs")
-            hydrograph = np.array([vector(row, f"{path}.hydrograph", 2) for row in table])
+            hydrograph = np.array([vector(row, f"{path}.hydrograph[{k}]", 2) for k, row in enumerate(table)])
             if np.any(np.diff(hydrograph[:, 0]) <= 0):
                 fail(f"{path}.hydrograph", "times must increase")
+            if np.any(np.abs(hydrograph[:, 0]) > MAX_TIME):
+                fail(f"{path}.hydrograph", f"times must lie within +-{MAX_TIME:g} s")
             if np.any(hydrograph[:, 1] < 0):
                 fail(f"{path}.hydrograph", f"discharges must be >= 0, got {hydrograph[:, 1].min():g}")
-        discharge = number(item, "discharge", path, None, minimum=0)
-        depth = number(item, "depth", path, None, exclusive_minimum=0)
+            if np.any(hydrograph[:, 1] > MAX_DISCHARGE):
+                fail(f"{path}.hydrograph", f"discharges must be <= {MAX_DISCHARGE:g} m^2/s, "
+                     f"got {hydrograph[:, 1].max():g}")
+        discharge = number(item, "discharge", path, None, minimum=0, maximum=MAX_DISCHARGE)
+        depth = number(item, "depth", path, None, exclusive_minimum=0, maximum=MAX_LEVEL)
         return {"discharge": discharge, "hydrograph": hydrograph, "depth": depth}
     for key in ("discharge", "hydrograph"):
         if key in item:
@@ -241,7 +281,7 @@ def _open_edge_settings(item: dict, path: str, edge_kind: str) -> dict:
     depth = item.get("depth", "free")
     if depth == "free":
         return {"depth": None}
-    return {"depth": number(item, "depth", path, None, exclusive_minimum=0)}
+    return {"depth": number(item, "depth", path, None, exclusive_minimum=0, maximum=MAX_LEVEL)}
 
 
 def _parse_particles(d: dict, domain: Domain, default_layout: str) -> ParticleSpec:
@@ -252,24 +292,29 @@ def _parse_particles(d: dict, domain: Domain, default_layout: str) -> ParticleSp
         fail("particles", "give exactly one of spacing or count")
     layout = choice(p, "layout", "particles", ("square", "hex", "polar"), default_layout)
     count = None
+    given = "particles.spacing" if has_spacing else "particles.count"   # messages name what the user wrote
     if has_spacing:
-        spacing = number(p, "spacing", "particles", required=True, exclusive_minimum=0)
+        spacing = number(p, "spacing", "particles", required=True, exclusive_minimum=0, maximum=MAX_COORDINATE)
     else:
-        count = number(p, "count", "particles", required=True, minimum=1, integer=True)
+        count = number(p, "count", "particles", required=True, minimum=1, maximum=MAX_PARTICLES, integer=True)
         per_particle = domain.area / count
         if domain.dim == 2 and layout == "hex":
             spacing = math.sqrt(per_particle / (math.sqrt(3) / 2))
         else:
             spacing = per_particle if domain.dim == 1 else math.sqrt(per_particle)
-    estimate = domain.area / (spacing ** domain.dim)
-    if estimate > 2e7:
-        fail("particles.spacing" if has_spacing else "particles.count",
-              f"gives about {estimate:.3g} particles; at most 2e7")
-    if estimate < 1.0:
-        fail("particles.spacing", f"{spacing:g} is larger than the domain")
+    # in logarithms: a spacing of 1e-300 squared underflows to 0
+    log_estimate = math.log10(domain.area) - domain.dim * math.log10(spacing)
+    if log_estimate > math.log10(MAX_PARTICLES):
+        fail(given, f"gives about {10 ** min(log_estimate, 300):.3g} particles; at most {MAX_PARTICLES:g}")
+    if has_spacing and log_estimate < 0:
+        fail("particles.spacing", f"{spacing:g} m is larger than the domain")
+    reach = float(np.max(np.abs(domain.vertices)))
+    if spacing < 1e-9 * reach:   # coordinates keep about 16 digits: leave the lattice at least 7
+        fail(given, f"gives a spacing of {spacing:g} m, too fine for coordinates as large as {reach:g} m "
+             "(move the origin into the domain)")
     center = None
     if "center" in p:
-        center = vector(p["center"], "particles.center", 2)
+        center = vector(p["center"], "particles.center", 2, MAX_COORDINATE)
     return ParticleSpec(spacing, layout, center, count)
 
 
@@ -281,19 +326,14 @@ FIELD_TYPES = {"bed": ("constant", "profile", "bump", "paraboloid", "raster"),
 def _parse_field(value, path: str, base_dir: Path | None, *, kind: str = "initial",
                  nonnegative=False) -> fields.Field:
     """A scalar field: a number, or {type: constant|profile|bump|raster|dam_break|column|regions, ...}."""
+    lowest = 0.0 if nonnegative else -MAX_LEVEL   # depths are >= 0; bed and surface levels may be negative
+
     def level(d, key, default=None, required=True):
-        v = number(d, key, path, default, required=required and default is None)
-        if nonnegative and v is not None and v < 0:
-            fail(f"{path}.{key}", f"must be >= 0, got {v:g}")
-        return v
+        return number(d, key, path, default, required=required and default is None, minimum=lowest,
+                      maximum=MAX_LEVEL)
 
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        v = float(value)
-        if not math.isfinite(v):
-            fail(path, f"must be finite, got {v}")
-        if nonnegative and v < 0:
-            fail(path, f"must be >= 0, got {v:g}")
-        return fields.Constant(v)
+        return fields.Constant(number({path: value}, path, "", minimum=lowest, maximum=MAX_LEVEL))
     d = mapping(value, path)
     ftype = choice(d, "type", path, FIELD_TYPES[kind], required=True)
     if ftype == "constant":
@@ -320,7 +360,13 @@ def _parse_field(value, path: str, base_dir: Path | None, *, kind: str = "initia
         check_keys(d, path, ("type", "points"))
         if "points" not in d:
             fail(f"{path}.points", "is required ([[x, z], ...])")
-        pts = points(d["points"], f"{path}.points", 2)
+        pts = points(d["points"], f"{path}.points", 2, bound=None)
+        if np.any(np.abs(pts[:, 0]) > MAX_COORDINATE):
+            k = int(np.argmax(np.abs(pts[:, 0])))
+            fail(f"{path}.points[{k}]", f"x must lie within +-{MAX_COORDINATE:g} m, got {pts[k, 0]:g}")
+        if np.any(np.abs(pts[:, 1]) > MAX_LEVEL):
+            k = int(np.argmax(np.abs(pts[:, 1])))
+            fail(f"{path}.points[{k}]", f"level must lie within +-{MAX_LEVEL:g} m, got {pts[k, 1]:g}")
         if np.any(np.diff(pts[:, 0]) <= 0):
             k = int(np.nonzero(np.diff(pts[:, 0]) <= 0)[0][0]) + 1
             fail(f"{path}.points[{k}]", f"x must increase, got {pts[k, 0]:g} after {pts[k - 1, 0]:g}")
@@ -330,12 +376,12 @@ def _parse_field(value, path: str, base_dir: Path | None, *, kind: str = "initia
         c = d.get("center", 10.0)
         if not isinstance(c, list) and (isinstance(c, bool) or not isinstance(c, (int, float))):
             fail(f"{path}.center", f"must be a number (x) or [x, y], got {kind_of(c)}")
-        center = np.atleast_1d(vector(c, f"{path}.center") if isinstance(c, list) else
-                               number(d, "center", path, 10.0))
+        center = np.atleast_1d(vector(c, f"{path}.center", bound=MAX_COORDINATE) if isinstance(c, list) else
+                               number(d, "center", path, 10.0, minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE))
         if center.size not in (1, 2):
             fail(f"{path}.center", "must be a number (x) or [x, y]")
-        return fields.Bump(center, number(d, "height", path, 0.2),
-                           number(d, "half_width", path, 2.0, exclusive_minimum=0))
+        return fields.Bump(center, number(d, "height", path, 0.2, minimum=-MAX_LEVEL, maximum=MAX_LEVEL),
+                           number(d, "half_width", path, 2.0, exclusive_minimum=0, maximum=MAX_COORDINATE))
     if ftype == "raster":
         check_keys(d, path, ("type", "file", "nodata"))
         if not isinstance(d.get("file"), str):
@@ -343,8 +389,7 @@ def _parse_field(value, path: str, base_dir: Path | None, *, kind: str = "initia
         fpath = Path(d["file"])
         if not fpath.is_absolute() and base_dir is not None:
             fpath = base_dir / fpath
-        if not fpath.exists():
-            fail(f"{path}.file", f"no such file: {fpath}")
+        input_file(fpath, f"{path}.file")   # a FIFO would block the read, a device never end
         nodata = d.get("nodata", "error")
         if not (nodata in ("error", "nearest") or (isinstance(nodata, (int, float)) and not isinstance(nodata, bool)
                                                    and math.isfinite(nodata))):
@@ -353,11 +398,16 @@ def _parse_field(value, path: str, base_dir: Path | None, *, kind: str = "initia
         try:
             raster = fields.read_raster(fpath)
         except (ValueError, OSError) as err:
-            fail(f"{path}.file", f"{fpath.name}: {err}")
+            fail(f"{path}.file", f"{fpath.name}: {err.strerror if isinstance(err, OSError) and err.strerror else err}")
         except Exception as err:  # any other failure reading a user's file is still bad input
             fail(f"{path}.file", f"{fpath.name}: cannot read ({type(err).__name__}: {err})")
         if np.all(raster.nodata):
             fail(f"{path}.file", f"{fpath.name} holds only NODATA")
+        if max(np.max(np.abs(raster.x)), np.max(np.abs(raster.y))) > MAX_COORDINATE:
+            fail(f"{path}.file", f"{fpath.name}: coordinates must lie within +-{MAX_COORDINATE:g} m")
+        if np.nanmax(np.abs(raster.values)) > MAX_LEVEL:
+            fail(f"{path}.file", f"{fpath.name}: levels must lie within +-{MAX_LEVEL:g} m, got "
+                 f"{raster.values.flat[np.nanargmax(np.abs(raster.values))]:g}")
         if nodata != "error" and np.any(raster.nodata):
             raster = raster.filled(None if nodata == "nearest" else float(nodata))
         return raster
@@ -365,25 +415,28 @@ def _parse_field(value, path: str, base_dir: Path | None, *, kind: str = "initia
         check_keys(d, path, ("type", "position", "direction", "upstream", "downstream", "ramp"))
         raw_dir = d.get("direction", [1.0, 0.0])
         if isinstance(raw_dir, list):
-            direction = vector(raw_dir, f"{path}.direction")
+            direction = vector(raw_dir, f"{path}.direction", bound=MAX_COORDINATE)
         elif isinstance(raw_dir, (int, float)) and not isinstance(raw_dir, bool):
-            direction = np.array([float(number(d, "direction", path)), 0.0])
+            direction = np.array([float(number(d, "direction", path, minimum=-MAX_COORDINATE,
+                                                maximum=MAX_COORDINATE)), 0.0])
         else:
             fail(f"{path}.direction", f"must be [dx, dy] (or a number, the x component), got {kind_of(raw_dir)}")
         if direction.size == 1:
             direction = np.array([direction[0], 0.0])
-        if direction.size != 2 or np.linalg.norm(direction) == 0:
+        if direction.size != 2 or not np.linalg.norm(direction) > 1e-12 * max(1.0, np.max(np.abs(direction))):
             fail(f"{path}.direction", "must be a non-zero [dx, dy] vector")
-        return fields.DamBreak(number(d, "position", path, required=True), level(d, "upstream"),
+        return fields.DamBreak(number(d, "position", path, required=True, minimum=-2 * MAX_COORDINATE,
+                                      maximum=2 * MAX_COORDINATE), level(d, "upstream"),
                                level(d, "downstream"), direction,
-                               number(d, "ramp", path, 0.0, minimum=0))
+                               number(d, "ramp", path, 0.0, minimum=0, maximum=MAX_COORDINATE))
     if ftype == "column":
         check_keys(d, path, ("type", "center", "radius", "inside", "outside", "ramp"))
         if "center" not in d:
             fail(f"{path}.center", "is required ([x, y])")
-        return fields.Column(vector(d["center"], f"{path}.center", 2),
-                             number(d, "radius", path, required=True, exclusive_minimum=0),
-                             level(d, "inside"), level(d, "outside"), number(d, "ramp", path, 0.0, minimum=0))
+        return fields.Column(vector(d["center"], f"{path}.center", 2, MAX_COORDINATE),
+                             number(d, "radius", path, required=True, exclusive_minimum=0, maximum=MAX_COORDINATE),
+                             level(d, "inside"), level(d, "outside"),
+                             number(d, "ramp", path, 0.0, minimum=0, maximum=MAX_COORDINATE))
     # regions
     check_keys(d, path, ("type", "default", "regions"))
     if not isinstance(d.get("regions"), list):
@@ -396,7 +449,7 @@ def _parse_field(value, path: str, base_dir: Path | None, *, kind: str = "initia
         if "polygon" not in reg:
             fail(f"{rp}.polygon", "is required")
         polys.append(polygon(reg["polygon"], f"{rp}.polygon"))
-        vals.append(_nonneg(reg, "value", rp) if nonnegative else number(reg, "value", rp, required=True))
+        vals.append(number(reg, "value", rp, required=True, minimum=lowest, maximum=MAX_LEVEL))
     return fields.Regions(level(d, "default"), polys, vals)
 
 
@@ -440,13 +493,6 @@ def _check_raster(field, path: str, domain: Domain) -> None:
              f"first at ({c[0]:g}, {c[1]:g})); set {path}.nodata: nearest, or a number, to fill them")
 
 
-def _nonneg(d, key, path):
-    v = number(d, key, path, required=True)
-    if v < 0:
-        fail(f"{path}.{key}", f"must be >= 0, got {v:g}")
-    return v
-
-
 def _parse_initial(d: dict, dim: int, base_dir) -> fields.InitialState:
     ini = mapping(d.get("initial"), "initial") if "initial" in d else fail("initial", "is required")
     check_keys(ini, "initial", ("depth", "free_surface", "velocity"))
@@ -456,9 +502,10 @@ def _parse_initial(d: dict, dim: int, base_dir) -> fields.InitialState:
     surface = _parse_field(ini["free_surface"], "initial.free_surface", base_dir) if "free_surface" in ini else None
     vel = ini.get("velocity", 0.0)
     if isinstance(vel, (int, float)) and not isinstance(vel, bool):
-        velocity = np.array([float(vel), 0.0])
+        velocity = np.array([number({"velocity": vel}, "velocity", "initial", minimum=-MAX_SPEED,
+                                    maximum=MAX_SPEED), 0.0])
     else:
-        velocity = vector(vel, "initial.velocity")
+        velocity = vector(vel, "initial.velocity", bound=MAX_SPEED)
         if velocity.size == 1:
             velocity = np.array([velocity[0], 0.0])
         if velocity.size != 2:
@@ -485,11 +532,12 @@ def _parse_reference(d: dict, initial: fields.InitialState, dim: int, bed: field
         if not isinstance(dam, fields.DamBreak) and not all(k in r for k in ("position", "upstream")):
             fail("reference", f"{kind} needs initial.depth of type dam_break (or position/upstream/downstream here)")
         params["position"] = number(r, "position", "reference", dam.position if dam is not None and
-                                     isinstance(dam, fields.DamBreak) else None, required=True)
+                                     isinstance(dam, fields.DamBreak) else None, required=True,
+                                     minimum=-2 * MAX_COORDINATE, maximum=2 * MAX_COORDINATE)
         params["upstream"] = number(r, "upstream", "reference", getattr(dam, "upstream", None),
-                                     exclusive_minimum=0, required=True)
+                                     exclusive_minimum=0, maximum=MAX_LEVEL, required=True)
         down_default = getattr(dam, "downstream", 0.0)
-        params["downstream"] = number(r, "downstream", "reference", down_default, minimum=0)
+        params["downstream"] = number(r, "downstream", "reference", down_default, minimum=0, maximum=MAX_LEVEL)
         if kind == "stoker" and not 0 < params["downstream"] < params["upstream"]:
             fail("reference", "stoker needs 0 < downstream < upstream depth (use ritter for a dry bed)")
         if kind == "ritter" and params["downstream"] != 0:
@@ -497,11 +545,13 @@ def _parse_reference(d: dict, initial: fields.InitialState, dim: int, bed: field
         if isinstance(dam, fields.DamBreak) and dam.direction[1] != 0:
             fail("reference", f"{kind} compares along x: the dam must face the x direction")
         if dim == 2:
-            params["axis_y"] = number(r, "axis_y", "reference", None)
+            params["axis_y"] = number(r, "axis_y", "reference", None, minimum=-MAX_COORDINATE,
+                                      maximum=MAX_COORDINATE)
     if kind == "lake_at_rest":
         surface = initial.free_surface
         default = surface.value if isinstance(surface, fields.Constant) else None
-        params["level"] = number(r, "level", "reference", default, required=True)
+        params["level"] = number(r, "level", "reference", default, required=True, minimum=-MAX_LEVEL,
+                                 maximum=MAX_LEVEL)
     if kind == "radial":
         params.update(_parse_radial_reference(r, initial, dim))
     if kind == "bump":
@@ -540,15 +590,17 @@ def _parse_radial_reference(r: dict, initial: fields.InitialState, dim: int) -> 
     col = initial.depth if isinstance(initial.depth, fields.Column) else None
     if col is None and not all(k in r for k in ("center", "radius", "inside", "outside")):
         fail("reference", "radial needs initial.depth of type column (or center/radius/inside/outside here)")
-    center = vector(r["center"], "reference.center", 2) if "center" in r else np.asarray(col.center, dtype=float)
+    center = (vector(r["center"], "reference.center", 2, MAX_COORDINATE) if "center" in r
+              else np.asarray(col.center, dtype=float))
     out = {"center": [float(v) for v in center],
            "radius": number(r, "radius", "reference", getattr(col, "radius", None), exclusive_minimum=0,
-                             required=True),
+                             maximum=MAX_COORDINATE, required=True),
            "inside": number(r, "inside", "reference", getattr(col, "inside", None), exclusive_minimum=0,
-                             required=True),
+                             maximum=MAX_LEVEL, required=True),
            "outside": number(r, "outside", "reference", getattr(col, "outside", None), exclusive_minimum=0,
-                              required=True),
-           "r_max": number(r, "r_max", "reference", None, exclusive_minimum=0),   # default: farthest corner
+                              maximum=MAX_LEVEL, required=True),
+           # default: the farthest corner
+           "r_max": number(r, "r_max", "reference", None, exclusive_minimum=0, maximum=MAX_COORDINATE),
            "cells": number(r, "cells", "reference", 4000, minimum=100, maximum=1_000_000, integer=True)}
     return out
 
@@ -560,8 +612,10 @@ def _parse_bump_reference(r: dict) -> dict:
     if flow is None and "discharge" not in r:
         fail("reference.discharge", f"is required for bump (or reference.flow: {' | '.join(BUMP_FLOWS)})")
     return {"flow": flow,
-            "discharge": number(r, "discharge", "reference", base.get("discharge"), exclusive_minimum=0),
-            "downstream": number(r, "downstream", "reference", base.get("downstream"), exclusive_minimum=0)}
+            "discharge": number(r, "discharge", "reference", base.get("discharge"), exclusive_minimum=0,
+                                maximum=MAX_DISCHARGE),
+            "downstream": number(r, "downstream", "reference", base.get("downstream"), exclusive_minimum=0,
+                                 maximum=MAX_LEVEL)}
 
 
 def _absolute_files(node, base: Path):
@@ -660,8 +714,10 @@ def _section(item: dict, path: str, name: str, domain: Domain) -> Section:
 
 
 # --------------------------------------------------------------------------- entry points
-def parse_case(data: dict, source_path: Path | None = None, method_override: str | None = None) -> Case:
-    """Validate a case mapping; raise CaseError naming the first problem found."""
+def parse_case(data: dict, source_path: Path | None = None, method_override: str | None = None, *,
+               check_memory: bool = True) -> Case:
+    """Validate a case mapping; raise CaseError naming the first problem found (with `check_memory`,
+    also a run that would not fit in this machine's memory)."""
     if not isinstance(data, dict):
         raise CaseError(f"case must be a YAML mapping, got {kind_of(data)}")
     methods = method_names()
@@ -669,8 +725,7 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     name = data.get("name")
     if name is None:
         fail("name", "is required")
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.\-]+", name):
-        fail("name", f"must be a word of letters, digits, '_', '-' or '.', got {kind_of(name)}")
+    check_name(name)
     description = data.get("description", "")
     if not isinstance(description, str):
         fail("description", f"must be text, got {kind_of(description)}")
@@ -686,31 +741,59 @@ def parse_case(data: dict, source_path: Path | None = None, method_override: str
     initial = _parse_initial(data, domain.dim, base_dir)
     phys = mapping(data.get("physics", {}) or {}, "physics")
     check_keys(phys, "physics", ("g", "manning"))
-    g = number(phys, "g", "physics", 9.81, exclusive_minimum=0)
+    g = number(phys, "g", "physics", 9.81, exclusive_minimum=0, maximum=1000.0)
     manning = _parse_roughness(phys.get("manning"), base_dir, domain)
     options = {m: method_spec(m).parse(data.get(m), m) for m in methods}
     if "output" in data and data["output"] is not None:
         check_keys(mapping(data["output"], "output"), "output", ())
     reference = _parse_reference(data, initial, domain.dim, bed)
+    checks = _parse_checks(data)
     probes = _parse_probes(data, domain, particles.spacing, time)
     case = Case(name, description, method, time, domain, particles, bed, initial, g, manning, reference,
-                options, source_path, data, probes=probes)
+                options, checks, source_path, data, probes=probes)
     spec.adjust_case(case)
     _check_consistency(case)
     spec.check_case(case)
+    if check_memory:
+        _check_memory(case)
+    else:
+        case.memory = memory_estimate(case)
     return case
 
 
-def _check_consistency(case: Case) -> None:
-    """Checks that need several sections at once."""
+def probe_points(case: Case, per_axis: int = 256) -> np.ndarray:
+    """Points where the input layer looks at the initial state: a grid over the whole domain (as fine
+    as the lattice when that is coarser) and the features a grid can miss (a column's centre, the
+    regions' vertices and centroids)."""
     lo, hi = case.domain.bounds
-    probe = np.column_stack([np.linspace(lo[0], hi[0], 257), np.full(257, 0.5 * (lo[1] + hi[1]))])
+    if case.dim == 1:
+        n = int(min(max(per_axis, (hi[0] - lo[0]) / case.particles.spacing + 1), 65536))
+        return np.column_stack([np.linspace(lo[0], hi[0], n), np.zeros(n)])
+    n = [int(min(max(per_axis, (hi[k] - lo[k]) / case.particles.spacing + 1), 1024)) for k in (0, 1)]
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n[0]), np.linspace(lo[1], hi[1], n[1]))
+    extra = []
+    for f in (case.initial.depth, case.initial.free_surface):
+        if isinstance(f, fields.Column):
+            extra.append(np.asarray(f.center, dtype=float)[None, :])
+        if isinstance(f, fields.Regions):
+            for poly in f.polygons:
+                extra += [poly, poly.mean(axis=0)[None, :]]
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    pts = np.concatenate([grid] + extra) if extra else grid
+    return pts[case.domain.contains(pts)]
+
+
+def _check_consistency(case: Case) -> None:
+    """Checks that need several sections at once, over the whole domain."""
+    probe = probe_points(case)
     depth = case.initial.depth_at(probe, case.bed)
     key = "initial.depth" if case.initial.depth is not None else "initial.free_surface"
     if not np.all(np.isfinite(depth)):
         fail(key, "gives non-finite depths")
     if np.all(depth <= 0):
-        fail(key, "leaves the whole domain dry (depth 0 everywhere along the centre line)")
+        fail(key, "leaves the whole domain dry (depth 0 everywhere)")
+    if np.max(depth) > MAX_LEVEL:
+        fail(key, f"gives depths up to {np.max(depth):g} m (with the bed); at most {MAX_LEVEL:g}")
     if case.particles.layout == "polar" and case.dim == 1:
         fail("particles.layout", "polar needs a 2D domain")
     if case.dim == 1 and isinstance(case.initial.depth or case.initial.free_surface, (fields.Column, fields.Regions)):
@@ -720,11 +803,68 @@ def _check_consistency(case: Case) -> None:
              f"({case.time.max_steps})")
 
 
-def load_case(name_or_path: str | Path, overrides=None, method: str | None = None) -> Case:
+# --------------------------------------------------------------------------- memory
+PROCESS_BYTES = 250 * 2 ** 20   # the interpreter, numpy, scipy, numba, the compiled kernels: 210 MB measured
+
+
+@dataclass
+class MemoryEstimate:
+    """The memory a run will need, estimated before seeding from the method's own figures."""
+    particles: float
+    bytes_per_particle: float
+    available: int | None          # what the machine (container, ulimit -v) still gives, None if unknown
+    process: float = PROCESS_BYTES
+    disk: float = 0.0              # bytes the outputs will take (every output time)
+
+    @property
+    def total(self) -> float:
+        return self.process + self.particles * self.bytes_per_particle
+
+    @property
+    def fits(self) -> bool:
+        return self.available is None or self.total <= self.available
+
+    def describe(self) -> str:
+        have = f"{_bytes(self.available)} available" if self.available is not None else "available memory unknown"
+        count = f"{self.particles:,.0f}".replace(",", " ")
+        return (f"about {_bytes(self.total)} ({count} particles x {_bytes(self.bytes_per_particle)}"
+                f" + {_bytes(self.process)} for the process; {have})")
+
+
+def describe_bytes(n: float) -> str:
+    """1.2 GB, 35 MB, 800 B."""
+    return _bytes(n)
+
+
+def _bytes(n: float) -> str:
+    for unit, size in (("GB", 2 ** 30), ("MB", 2 ** 20), ("KB", 2 ** 10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def memory_estimate(case: Case) -> MemoryEstimate:
+    spec = method_spec(case.method)
+    particles = float(spec.particle_count(case))
+    disk = len(case.time.output_times()) * particles * float(spec.bytes_per_output(case))
+    return MemoryEstimate(particles, float(spec.bytes_per_particle(case)), available_memory(), disk=disk)
+
+
+def _check_memory(case: Case) -> None:
+    estimate = memory_estimate(case)
+    case.memory = estimate
+    if not estimate.fits:
+        key = "particles.count" if case.particles.count_requested is not None else "particles.spacing"
+        fail(key, f"the run needs {estimate.describe()}: more than the machine has")
+
+
+def load_case(name_or_path: str | Path, overrides=None, method: str | None = None, *,
+              check_memory: bool = True) -> Case:
     """Read and validate a case file or a bundled case (by name); `overrides` is a list of KEY=VALUE
-    (as `--set`) or a mapping of dotted keys to values; `method` replaces the case's own."""
+    (as `--set`) or a mapping of dotted keys to values; `method` replaces the case's own. With
+    `check_memory` (the default) a run that would not fit in this machine's memory is refused."""
     path = resolve(name_or_path)
     data = load_yaml(path)
     if overrides:
         data = apply_overrides(data, overrides)
-    return parse_case(data, path, method)
+    return parse_case(data, path, method, check_memory=check_memory)

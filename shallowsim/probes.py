@@ -114,16 +114,9 @@ class Recorder:
         self.previous: tuple[np.ndarray, np.ndarray] | None = None   # (ids, positions) after the last step
         self.gauge_rows: list[tuple] = []                          # in memory (the API, the plots)
         self.section_rows: list[tuple] = []
+        self.out_dir = Path(out_dir) if out_dir is not None else None
         self.gauge_csv = self.section_csv = None
         self.envelope_path = None
-        if out_dir is not None:
-            if spec.gauges:
-                self.gauge_csv = AppendedCSV(Path(out_dir) / "gauges.csv",
-                                             "time,gauge,depth,free_surface,velocity_x,velocity_y")
-            if spec.sections:
-                self.section_csv = AppendedCSV(Path(out_dir) / "sections.csv", "time,section,discharge,volume,flux")
-            if spec.envelope is not None:
-                self.envelope_path = Path(out_dir) / "envelopes.vti"
         if spec.envelope is not None:
             lo, hi = domain.bounds
             s = spec.envelope.spacing
@@ -226,6 +219,14 @@ class Recorder:
     # ------------------------------------------------------------------ output times
     def start(self, state) -> None:
         """The state at t = 0: first samples and the particles' positions the crossings start from."""
+        if self.out_dir is not None:   # the files appear with the run's first output, once its folder is locked
+            if self.spec.gauges:
+                self.gauge_csv = AppendedCSV(self.out_dir / "gauges.csv",
+                                             "time,gauge,depth,free_surface,velocity_x,velocity_y")
+            if self.spec.sections:
+                self.section_csv = AppendedCSV(self.out_dir / "sections.csv", "time,section,discharge,volume,flux")
+            if self.spec.envelope is not None:
+                self.envelope_path = self.out_dir / "envelopes.vti"
         self.last_step = state.step
         self.previous = (state.particle_id.copy(), state.position.copy())
         if self.spec.envelope is not None:

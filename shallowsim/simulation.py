@@ -1,12 +1,14 @@
 """From a validated case to a finished run: seed, build the method, loop, write outputs and summary."""
 from __future__ import annotations
 
+import math
 import os
 import platform
 import shlex
 import subprocess
 import sys
 import time as _time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,11 +21,16 @@ import yaml
 
 from . import __version__
 from .analysis import reference_errors, tracks_history, worst_of
-from .case import Case
+from .case import Case, probe_points
+from .errors import OutputError
 from .integrate import LoopResult, run_loop
+from .interrupts import stop_on_signals
+from .machine import process_identity
 from .method import Method, method_spec
-from .output import RunLog, SeriesWriter, atomic_write_text, deferred_interrupt, write_json
+from .monitor import InitialBounds, RunMonitor
+from .output import RunLog, SeriesWriter, atomic_write_text, write_json
 from .probes import Recorder
+from .rundir import describe_owner, lock_folder
 from .state import ParticleState
 from .summary import RunSummary
 
@@ -48,6 +55,29 @@ def first_dt(prepared: Prepared) -> float:
     return t.dt if t.dt is not None else prepared.method.stable_dt(prepared.state, t.cfl)
 
 
+def initial_bounds(case: Case, state: ParticleState) -> InitialBounds:
+    """What the initial state allows: no wave or flow runs faster than |u|max + 2 sqrt(g (eta_max - z_min))
+    (the deepest column released onto the lowest bed of the domain), plus the speed an inflow brings;
+    open edges raise eta_max to the depth they impose or bring."""
+    beds = case.bed(probe_points(case))
+    z_min = float(min(np.min(beds), np.min(state.bed)))
+    z_max = float(max(np.max(beds), np.max(state.bed)))
+    eta_max = float(np.max(state.depth + state.bed))
+    speed = float(np.max(np.linalg.norm(state.velocity, axis=1))) if state.n else 0.0
+    inflow_speed = 0.0
+    for edge in case.domain.open_edges:
+        q = float(np.max(edge.hydrograph[:, 1])) if edge.hydrograph is not None else float(edge.discharge or 0.0)
+        depth = edge.depth
+        if edge.kind == "inflow" and q > 0:
+            if depth is None:   # subcritical inflow: at most the critical speed (g q)^(1/3)
+                depth = (q * q / case.g) ** (1.0 / 3.0)
+            inflow_speed = max(inflow_speed, q / depth)
+        if depth is not None:
+            eta_max = max(eta_max, z_max + depth)
+    signal = speed + inflow_speed + 2.0 * math.sqrt(case.g * max(eta_max - z_min, 0.0))
+    return InitialBounds(signal, z_min, closed=not case.domain.open_edges)
+
+
 class _Outputs:
     """The run's time series in a folder: particles (VTU/PVD and XDMF/HDF5) and the method's cells."""
 
@@ -57,39 +87,47 @@ class _Outputs:
         self.cells = SeriesWriter(out_dir, f"{case.name}_cells", formats=("vtu",)) if method.writes_cells else None
 
     def __call__(self, state: ParticleState) -> None:
-        with deferred_interrupt():  # Ctrl-C during a write takes effect once the step is complete
-            self.particles.write(state.time, state.position,
-                                 ("vertex", np.arange(state.n, dtype=np.int64).reshape(-1, 1)), state.point_fields())
-            if self.cells is not None:
-                points, sizes, data = self.method.cell_output(state)
-                self.cells.write_polygons(state.time, points, sizes, data)
+        self.particles.write(state.time, state.position,
+                             ("vertex", np.arange(state.n, dtype=np.int64).reshape(-1, 1)), state.point_fields())
+        if self.cells is not None:
+            points, sizes, data = self.method.cell_output(state)
+            self.cells.write_polygons(state.time, points, sizes, data)
 
     @property
     def times(self) -> list[float]:
         return self.particles.times
 
+    @property
+    def folder_lost(self) -> bool:
+        return self.particles.folder_lost or (self.cells is not None and self.cells.folder_lost)
 
-def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None,
+def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_warning=None,
         recorder: Recorder | None = None) -> RunSummary:
     """Run to the end time; with `out_dir`, write the time series and summary.json there (without,
     nothing is written). Returns the summary. The case's gauges, sections and envelopes go to
-    `recorder` (made here when None)."""
+    `recorder` (made here when None).
+
+    Stop signals (SIGINT, SIGTERM, SIGHUP) end the run after the step in progress (status
+    interrupted); with `out_dir` the folder is locked for the run (FolderBusy, a CaseError, when
+    another live run holds it). `on_warning(message)` hears what the run monitor says."""
     case, state, method = prepared.case, prepared.state, prepared.method
     if recorder is None and not case.probes.empty:
         recorder = Recorder(case.probes, case.domain, case.bed, method, Path(out_dir) if out_dir else None)
     initial_volume = state.total_volume
     started = _time.time()
-    outputs = _Outputs(Path(out_dir), case, method) if out_dir is not None else None
-    summary_path = Path(out_dir) / "summary.json" if out_dir is not None else None
+    identity = process_identity()
     command, versions, commit = shlex.join(sys.argv), _versions(), _git_commit()
-    log = RunLog(Path(out_dir) / "run.log") if out_dir is not None else None
-    if out_dir is not None:
-        write_case(Path(out_dir) / "case.yaml", case)
-        log.write(f"shallowsim {__version__}: {command}" + (f" (git {commit})" if commit else ""))
-        log.write(f"case {case.name} ({case.source_path or 'in memory'}), method {case.method}, {state.n} particles, "
-                  f"t_end {case.time.end:g} s; " + ", ".join(f"{k} {v}" for k, v in versions.items()))
-        for warning in case.warnings:
-            log.write(f"warning: {warning}")
+    warnings: list[str] = []
+    log: RunLog | None = None
+
+    def warn(message: str) -> None:
+        warnings.append(message)
+        if log is not None:
+            log.write(f"warning: {message}")
+        if on_warning is not None:
+            on_warning(message)
+
+    monitor = RunMonitor(case.checks, initial_bounds(case, state), case.g, on_warning=warn)
 
     def summary(result: LoopResult | None, status: str, message: str = "") -> RunSummary:
         final_volume = state.total_volume
@@ -105,31 +143,34 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None,
             volume_relative_change=(final_volume - initial_volume) / initial_volume,
             output_times=result.output_times if result else [], spacing=case.particles.spacing,
             settings={"time": dict(case.time.__dict__), "layout": case.particles.layout,
-                      case.method: method.settings(), "crs": getattr(case.bed, "crs", None)},
+                      "checks": dict(case.checks.__dict__), case.method: method.settings(),
+                      "crs": getattr(case.bed, "crs", None)},
             machine={"node": platform.node(), "processor": platform.processor() or platform.machine(),
                      "cpus": os.cpu_count(), "numba_threads": _numba_threads()},
             shallowsim_version=__version__,
             started=_time.strftime("%Y-%m-%dT%H:%M:%S", _time.localtime(started)),
             command=command, versions=versions, git_commit=commit,
+            pid=identity["pid"], host=identity["host"], process_started=identity["started"],
             # water through the open edges: the balance must be round-off small
             open_flow=flow, probes=recorder.report() if recorder is not None else {},
             volume_balance=(final_volume - initial_volume - flow["volume_in"] + flow["volume_out"]
                             if flow is not None else None),
-            diagnostics=method.diagnostics())
+            diagnostics=method.diagnostics(), checks=monitor.report(), warnings=list(warnings),
+            stop_signal=result.stop_signal if result else None)
 
     history = []   # errors at every output time, for the references that are measured so
 
     def on_output(s: ParticleState) -> None:
-        if log is not None:
-            log.write(f"output t = {s.time:.6g} s, step {s.step}, {_time.time() - started:.1f} s since the start")
+        if outputs is not None:   # first: it finds a folder removed or replaced before anything else writes there
+            outputs(s)
         if recorder is not None:
             if s.step == 0:
                 recorder.start(s)
             else:
                 recorder.after_step(s)    # this step's samples belong to this output
             recorder.at_output(s)
-        if outputs is not None:
-            outputs(s)
+        if log is not None:
+            log.write(f"output t = {s.time:.6g} s, step {s.step}, {_time.time() - started:.1f} s since the start")
         if tracks_history(case):
             history.append(reference_errors(case, method, s))
 
@@ -139,26 +180,62 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None,
         if on_progress is not None:
             on_progress(t, end, step, dt)
 
-    if summary_path is not None:
-        write_json(summary_path, summary(None, "running").to_dict())
-    try:
-        result = run_loop(state, method, case.time, g=case.g, manning=case.manning, on_output=on_output,
-                          on_progress=on_step)
-    except OSError as err:  # disk full, folder removed...: keep what was written and say why
-        result = LoopResult("failed", f"cannot write outputs in {out_dir}: {err.strerror or err}",
-                            state.step, 0.0)
-    if outputs is not None:
-        result.output_times = outputs.times   # what is on disk and indexed
-    message = "" if result.status == "completed" else result.message
-    record = summary(result, result.status, message)
-    if result.status == "completed":
-        record.errors = worst_of(history) if history else reference_errors(case, method, state)
-    if summary_path is not None:
-        write_json(summary_path, record.to_dict())
-        log.write(f"{record.status_line}; {record.steps} steps, loop {record.wall_seconds:.2f} s; water "
-                  f"{record.initial_volume:.10g} -> {record.final_volume:.10g}"
-                  + "".join(f"; {k} {v:.5g}" for k, v in record.errors.items() if isinstance(v, float)))
+    with ExitStack() as stack:
+        stop = stack.enter_context(stop_on_signals())
+        summary_path = None
+        outputs = None
+        result = None
+        if out_dir is not None:
+            lock = lock_folder(Path(out_dir))
+            stack.callback(lock.release)
+            summary_path = Path(out_dir) / "summary.json"
+            try:
+                log = RunLog(Path(out_dir) / "run.log")
+                write_case(Path(out_dir) / "case.yaml", case)
+                log.write(f"shallowsim {__version__}: {command}" + (f" (git {commit})" if commit else ""))
+                log.write(f"case {case.name} ({case.source_path or 'in memory'}), method {case.method}, "
+                          f"{state.n} particles, t_end {case.time.end:g} s; "
+                          + ", ".join(f"{k} {v}" for k, v in versions.items()))
+                for warning in case.warnings:
+                    log.write(f"warning: {warning}")
+                if lock.took_over and lock.depth == 1:   # a caller that took the lock first has said it
+                    warn(f"{out_dir}: took over the lock left by a run that is gone ({describe_owner(lock.took_over)})")
+                outputs = _Outputs(Path(out_dir), case, method)
+                write_json(summary_path, summary(None, "running").to_dict())
+            except (OutputError, OSError) as err:
+                log = None
+                result = LoopResult("failed", f"cannot write outputs in {out_dir}: {_cause(err)}", state.step, 0.0)
+        if result is None:
+            try:
+                result = run_loop(state, method, case.time, g=case.g, manning=case.manning, on_output=on_output,
+                                  on_progress=on_step, monitor=monitor, stop=stop)
+            except OSError as err:  # a probe file that cannot be written: keep what was written and say why
+                result = LoopResult("failed", f"cannot write outputs in {out_dir}: {_cause(err)}", state.step, 0.0)
+        if outputs is not None:
+            result.output_times = outputs.times   # what is on disk and indexed
+        message = "" if result.status == "completed" else result.message
+        record = summary(result, result.status, message)
+        if result.status == "completed":
+            with np.errstate(invalid="ignore", divide="ignore"):   # a run of zero length has empty windows
+                record.errors = worst_of(history) if history else reference_errors(case, method, state)
+        if summary_path is not None and not (outputs is not None and outputs.folder_lost):   # not ours any more
+            try:
+                write_json(summary_path, record.to_dict())
+                if log is not None:
+                    log.write(f"{record.status_line}; {record.steps} steps, loop {record.wall_seconds:.2f} s; water "
+                              f"{record.initial_volume:.10g} -> {record.final_volume:.10g}"
+                              + "".join(f"; {k} {v:.5g}" for k, v in record.errors.items() if isinstance(v, float)))
+            except OSError as err:   # the disk filled: the run could not leave its record
+                if record.status != "failed":
+                    record.status, record.message = "failed", f"cannot write {summary_path}: {_cause(err)}"
+                    record.errors = {}
     return record
+
+
+def _cause(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror:
+        return f"{err.strerror}" + (f" ({err.filename})" if err.filename else "")
+    return " ".join(str(err).split())
 
 
 def write_case(path: Path, case: Case) -> None:

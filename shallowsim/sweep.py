@@ -54,10 +54,12 @@ from .errors import CaseError, ResultsError
 from .method import method_names
 from .output import atomic_write_text, write_json
 from .results import find_series, interpolator, read_snapshot
+from .rundir import lock_folder, run_status
 from .summary import RunSummary, read_summary
 from .validation import DOTTED_KEY, check_keys, choice, parse_yaml, load_yaml
 
 SWEEP_KEYS = ("case", "method", "set", "vary", "reference", "out", "workers", "description")
+MAX_RUNS = 10_000   # points of one sweep: each is validated, run and written to its own folder
 NORMS = ("L1", "L2", "Linf", "E1")
 RESOLUTION_KEYS = ("particles.spacing", "particles.count")
 ROW_COLUMNS = ("status", "skipped", "spacing", "particles", "steps", "wall_seconds",
@@ -251,6 +253,10 @@ def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, refer
         shown = [format_value(v) for v in values]
         if len(set(shown)) != len(shown):
             _fail(f"vary {key}", f"repeats a value ({', '.join(shown)})")
+    runs = math.prod(len(v) for v in varied.values())   # as run_count(spec)
+    if runs > MAX_RUNS:
+        _fail("vary", f"gives {runs:.3g} runs (the product of {' x '.join(str(len(v)) for v in varied.values())} "
+              f"values); at most {MAX_RUNS}")
 
     method = method or data.get("method")
     if method is not None:
@@ -270,19 +276,25 @@ def load_sweep(arg: str, vary=(), overrides=(), method: str | None = None, refer
                      str(data.get("description") or ""))
 
 
+def run_count(spec: SweepSpec) -> int:
+    """How many runs the sweep makes (the product of its varied keys' values)."""
+    return math.prod(len(v) for v in spec.vary.values())
+
+
 def _folder_name(values: dict) -> str:
     text = ",".join(f"{k}={format_value(v)}" for k, v in values.items())
     return re.sub(r"[^A-Za-z0-9._=,+\-]", "_", text)[:180]
 
 
-def expand(spec: SweepSpec, validate: bool = True) -> list[Point]:
-    """The points of the sweep in product order (last key fastest), each case validated."""
+def expand(spec: SweepSpec, validate: bool = True, check_memory: bool = True) -> list[Point]:
+    """The points of the sweep in product order (last key fastest), each case validated (with
+    `check_memory`, each must also fit in this machine's memory: not for runs sent to a cluster)."""
     keys = list(spec.vary)
     ref_override = [_override("reference", spec.reference)] if spec.reference is not None else []
     if validate:          # the case itself, then each varied key alone, so a bad key is named as such
         def problem(overrides):
             try:
-                load_case(spec.case_path, overrides, spec.method)
+                load_case(spec.case_path, overrides, spec.method, check_memory=check_memory)
             except CaseError as err:
                 return str(err)
             return None
@@ -307,7 +319,7 @@ def expand(spec: SweepSpec, validate: bool = True) -> list[Point]:
         case = None
         if validate:
             try:
-                case = load_case(spec.case_path, overrides, spec.method)
+                case = load_case(spec.case_path, overrides, spec.method, check_memory=check_memory)
             except CaseError as err:
                 _fail(f"run {name}", str(err))
         points.append(Point(index, values, name, overrides, spec.out_dir / name, case))
@@ -369,13 +381,27 @@ def row_of(task: dict, summary: RunSummary | None, status: str, skipped: bool = 
     return row
 
 
-def completed_summary(task: dict) -> RunSummary | None:
-    """The summary of a completed earlier run of this very point, else None."""
+def earlier_run(task: dict) -> tuple[RunSummary | None, str | None]:
+    """(the summary of a completed earlier run of this very point or None, a line on an earlier run found
+    `running`: still running, or left so by a process that is gone)."""
     out = Path(task["out_dir"])
     try:
         summary = read_summary(out)
     except ResultsError:
-        return None
+        return None, None
+    if not summary.completed:
+        return None, run_status(out, summary)
+    return completed_summary(task, summary), None
+
+
+def completed_summary(task: dict, summary: RunSummary | None = None) -> RunSummary | None:
+    """The summary of a completed earlier run of this very point, else None."""
+    out = Path(task["out_dir"])
+    if summary is None:
+        try:
+            summary = read_summary(out)
+        except ResultsError:
+            return None
     if not summary.completed:
         return None
     try:
@@ -391,6 +417,9 @@ def completed_summary(task: dict) -> RunSummary | None:
 
 # --------------------------------------------------------------------------- execution
 def _init_worker(threads: int | None):
+    # the terminal's Ctrl-C reaches every process of the group: a worker leaves it to the parent, which
+    # tells the running runs to stop with SIGTERM (their handlers then end them after the step)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if threads:
         numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
 
@@ -432,6 +461,7 @@ def _execute_pool(tasks, workers, done):
     threads = tasks[0].get("threads") if tasks else None
     pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_worker, initargs=(threads,))
+    futures = {}
     try:
         futures = {pool.submit(run_point, task): i for i, task in enumerate(tasks)}
         for fut in as_completed(futures):
@@ -444,12 +474,23 @@ def _execute_pool(tasks, workers, done):
                 row = failed_row(tasks[i], f"failed: {type(err).__name__}: {err}")
             done(i, row)
     except KeyboardInterrupt:
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in list(getattr(pool, "_processes", {}).values()):   # the running ones end as interrupted
+        # the running runs end after their step as interrupted (SIGTERM: a worker that already has the
+        # terminal's SIGINT is not made to stop at once by a second one), the others are cancelled
+        running = list((getattr(pool, "_processes", None) or {}).values())
+        for fut in futures:
+            fut.cancel()   # the ones not started
+        for proc in running:
             try:
-                os.kill(proc.pid, signal.SIGINT)
-            except (OSError, AttributeError):
+                os.kill(proc.pid, signal.SIGTERM)
+            except OSError:
                 pass
+        pool.shutdown(wait=True, cancel_futures=True)
+        for fut, i in futures.items():   # what the stopped runs report goes in the tables
+            if fut.done() and not fut.cancelled() and fut.exception() is None:
+                try:
+                    done(i, fut.result())
+                except KeyboardInterrupt:
+                    pass
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
@@ -503,7 +544,14 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, threads: int | None =
     """Run the sweep (or what `resume` finds missing), write sweep.csv / sweep.json, return the result."""
     points = points if points is not None else expand(spec)
     out = Path(spec.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    lock = lock_folder(out, "sweep folder")   # two sweeps in one folder would write each other's tables
+    try:
+        return _run_sweep(spec, points, out, workers, threads, scheduler, dask_cluster, resume, on_row)
+    finally:
+        lock.release()
+
+
+def _run_sweep(spec, points, out, workers, threads, scheduler, dask_cluster, resume, on_row) -> SweepResult:
     cache_dir = Path(os.environ.get("SHALLOWSIM_CACHE") or out / ".reference_cache")
     workers = workers or spec.workers or os.cpu_count() or 1
     if threads is None:
@@ -513,13 +561,17 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, threads: int | None =
     _prepare_references(points, cache_dir)
     rows: list[dict | None] = [None] * len(tasks)
     todo = []
+    messages = []
     for i, task in enumerate(tasks):
-        summary = completed_summary(task) if resume else None
+        summary, left = earlier_run(task) if resume else (None, None)
         if summary is not None:
             rows[i] = row_of(task, summary, "completed", skipped=True)
         else:
             todo.append(i)
-    messages = []
+            if left is not None:
+                messages.append(f"resume: run {task['name']} {left}" + ("; running it again" if "gone" in left else ""))
+    if not (scheduler or dask_cluster):
+        _check_memory_at_once([points[i] for i in todo], workers)
     if resume:
         messages.append(f"resume: {len(tasks) - len(todo)} of {len(tasks)} runs already completed, "
                         f"running {len(todo)}")
@@ -539,6 +591,18 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, threads: int | None =
     if interrupted:
         raise SweepInterrupted(result)
     return result
+
+
+def _check_memory_at_once(points: list[Point], workers: int) -> None:
+    """The `workers` largest runs side by side must fit in this machine's memory."""
+    estimates = sorted((p.case.memory for p in points if p.case is not None and p.case.memory is not None),
+                       key=lambda e: e.total, reverse=True)[:max(1, workers)]
+    if len(estimates) < 2 or estimates[0].available is None:
+        return
+    need = sum(e.total for e in estimates)
+    if need > estimates[0].available:
+        _fail("--workers", f"{len(estimates)} runs at once need about {need / 2 ** 30:.3g} GB, more than the "
+              f"{estimates[0].available / 2 ** 30:.3g} GB available; use fewer workers")
 
 
 class SweepInterrupted(KeyboardInterrupt):

@@ -16,7 +16,6 @@ import math
 import numpy as np
 import pytest
 
-from conftest import run_in_memory
 from shallowsim import simulation
 from shallowsim.analysis import reference_errors
 from shallowsim.case import load_case
