@@ -1,12 +1,14 @@
 """shallowsim: a Lagrangian shallow-water simulator (SPH and the Natural Volume Method).
 
-The Python API (api.py): `load_case`, `run`, `RunResult`, `RunSummary`, `CaseError`; loaded on
+The Python API (api.py): `load_case`, `run`, `resume`, `RunResult`, `RunSummary`, `read_summary`,
+`CaseError`; loaded on
 first use, so that importing a submodule stays cheap.
 """
 
 __version__ = "0.1.0"
 
-_API = {"load_case": "api", "run": "api", "RunResult": "api", "RunSummary": "summary", "CaseError": "errors"}
+_API = {"load_case": "api", "run": "api", "resume": "api", "RunResult": "api", "RunSummary": "summary",
+        "read_summary": "summary", "CaseError": "errors"}
 __all__ = ["__version__", *_API]
 
 

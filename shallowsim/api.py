@@ -18,14 +18,15 @@ from pathlib import Path
 import numba
 
 from . import simulation
-from .case import Case, load_case
+from .case import Case, load_case, load_resumed_case
+from .checkpoint import Checkpoint, latest_checkpoint
 from .probes import Recorder
 from .interrupts import stop_on_signals
 from .simulation import Prepared, first_dt
 from .state import ParticleState
 from .summary import RunSummary
 
-__all__ = ["load_case", "prepare", "run", "first_dt", "Prepared", "RunResult", "numba_threads"]
+__all__ = ["load_case", "prepare", "run", "read_resume", "resume", "first_dt", "Prepared", "RunResult", "numba_threads"]
 
 
 @dataclass
@@ -75,3 +76,30 @@ def run(case: Case | Prepared | str | Path, out: str | Path | None = None, *, th
                                     recorder=recorder)
     rows = (recorder.gauge_rows, recorder.section_rows) if recorder is not None else ([], [])
     return RunResult(summary, prepared.state, prepared.case, out_dir, *rows)
+
+
+def read_resume(run_dir: str | Path, overrides=None) -> tuple[Case, Checkpoint]:
+    """The case a run folder continues with (its case.yaml and `overrides`) and its newest checkpoint;
+    CaseError (ResultsError) when there is none or the overrides would make it another run."""
+    checkpoint = latest_checkpoint(Path(run_dir))
+    case = load_resumed_case(run_dir, overrides, checkpoint_time=checkpoint.time,
+                             checkpoint_case=checkpoint.case_name, checkpoint_method=checkpoint.method)
+    return case, checkpoint
+
+
+def resume(run_dir: str | Path, overrides=None, *, threads: int | None = None, on_progress=None,
+           on_warning=None, loaded: tuple[Case, Checkpoint] | None = None) -> RunResult:
+    """Continue the run in `run_dir` from its newest checkpoint (time.checkpoint_interval writes
+    them), in the same folder: its series, probe files and summary go on. `overrides` may change
+    only when it ends and what it writes (`time.end`, the output and checkpoint intervals, `checks`);
+    `loaded` is what read_resume returned, when the caller has read it already. A run resumed from
+    its checkpoint at 15 s to 30 s takes the same steps as a straight run to 30 s."""
+    run_dir = Path(run_dir)
+    case, checkpoint = loaded if loaded is not None else read_resume(run_dir, overrides)
+    prepared = Prepared(case, checkpoint.state, checkpoint.solver)
+    with numba_threads(threads), stop_on_signals():
+        summary = simulation.run(prepared, run_dir, on_progress=on_progress, on_warning=on_warning,
+                                 resume=checkpoint)
+    recorder = checkpoint.recorder
+    rows = (recorder.gauge_rows, recorder.section_rows) if recorder is not None else ([], [])
+    return RunResult(summary, prepared.state, case, run_dir, *rows)

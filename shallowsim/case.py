@@ -47,6 +47,7 @@ class TimeSpec:
     max_steps: int
     output_list: list | None = None
     gauge_interval: float | None = None   # gauges and sections sampled every step when None
+    checkpoint_interval: float | None = None   # simulated seconds between checkpoints; None: none
 
     def output_times(self) -> np.ndarray:
         """0, the requested output times and the end time, increasing."""
@@ -120,7 +121,8 @@ _TOP_KEYS = ("name", "description", "method", "time", "domain", "particles", "be
 def _parse_time(d: dict) -> TimeSpec:
     t = mapping(d.get("time"), "time") if "time" in d else fail("time", "is required")
     check_keys(t, "time", ("end", "cfl", "dt", "output_interval", "output_times", "integrator",
-                            "newmark_beta", "newmark_gamma", "max_steps", "gauge_interval"))
+                            "newmark_beta", "newmark_gamma", "max_steps", "gauge_interval",
+                            "checkpoint_interval"))
     end = number(t, "end", "time", required=True, exclusive_minimum=0, maximum=MAX_TIME)
     cfl = number(t, "cfl", "time", exclusive_minimum=0, maximum=2.0)
     dt = number(t, "dt", "time", exclusive_minimum=0, maximum=MAX_TIME)
@@ -148,7 +150,8 @@ def _parse_time(d: dict) -> TimeSpec:
     gamma = number(t, "newmark_gamma", "time", 0.5, minimum=0.5, maximum=1.0)
     return TimeSpec(end, cfl, dt, interval, choice(t, "integrator", "time", ("newmark", "euler"), "newmark"),
                     beta, gamma, number(t, "max_steps", "time", 10_000_000, minimum=1, maximum=1e12, integer=True),
-                    output_list, number(t, "gauge_interval", "time", None, exclusive_minimum=0, maximum=MAX_TIME))
+                    output_list, number(t, "gauge_interval", "time", None, exclusive_minimum=0, maximum=MAX_TIME),
+                    number(t, "checkpoint_interval", "time", None, exclusive_minimum=0, maximum=MAX_TIME))
 
 
 def _parse_checks(d: dict) -> ChecksSpec:
@@ -868,3 +871,32 @@ def load_case(name_or_path: str | Path, overrides=None, method: str | None = Non
     if overrides:
         data = apply_overrides(data, overrides)
     return parse_case(data, path, method, check_memory=check_memory)
+
+
+# what `resume` may change: when the run ends, what it writes, what it checks; anything else would
+# make it another run than the one its checkpoint holds
+RESUMABLE_KEYS = ("time.end", "time.output_interval", "time.output_times", "time.checkpoint_interval",
+                  "time.gauge_interval", "time.max_steps", "checks.")
+
+
+def load_resumed_case(run_dir: str | Path, overrides=None, *, checkpoint_time: float, checkpoint_case: str,
+                      checkpoint_method: str) -> Case:
+    """The case of a run folder (its case.yaml) as `resume` continues it: `overrides` only of
+    RESUMABLE_KEYS, and the end after the checkpoint's time."""
+    path = Path(run_dir) / "case.yaml"
+    if not path.is_file():
+        fail("RUN_DIR", f"{run_dir} holds no case.yaml (is it a run folder?)")
+    items = list(overrides.items()) if isinstance(overrides, dict) else [
+        tuple(item.split("=", 1)) if "=" in item else (item, None) for item in overrides or []]
+    for key, _ in items:
+        if not any(key == k or (k.endswith(".") and key.startswith(k)) for k in RESUMABLE_KEYS):
+            fail(key, "cannot change on resume (only " + ", ".join(k.rstrip(".") for k in RESUMABLE_KEYS)
+                 + "); run the case anew instead")
+    case = load_case(path, overrides, check_memory=False)
+    if case.name != checkpoint_case or case.method != checkpoint_method:
+        fail("RUN_DIR", f"the checkpoint is of {checkpoint_case} ({checkpoint_method}), case.yaml of "
+             f"{case.name} ({case.method})")
+    if case.time.end <= checkpoint_time * (1 + 1e-12):
+        fail("time.end", f"must be after the checkpoint's time {checkpoint_time:g} s, got {case.time.end:g} "
+             "(--set time.end=T to go further)")
+    return case

@@ -195,26 +195,75 @@ def run(case, out_dir, method, overrides, threads, quiet):
                 _interrupted("before the run started")
             if stop.requested:
                 _interrupted(f"by {stop.name} before the run started", stop.exit_status)
-            if not quiet:
-                click.echo(f"{case_obj.name}: {case_obj.method.upper()}, {prepared.state.n} particles, "
-                           f"t_end = {case_obj.time.end:g} s -> {out}/", err=True)
-            progress = Progress(case_obj.time.end, not quiet)
-            try:
-                summary = api.run(prepared, out, on_progress=progress, on_warning=progress.warning).summary
-            except CaseError as err:
-                progress.close()
-                _bad_input(err)
-            except OSError as err:
-                progress.close()
-                click.echo(f"error: writing outputs in {out}/ failed: {err.strerror or err}"
-                           + (f" ({err.filename})" if err.filename else ""), err=True)
-                sys.exit(EXIT_FAILED)
-            except KeyboardInterrupt:   # outside the time loop (which catches its own), e.g. while writing
-                progress.close()
-                _interrupted("while writing outputs")
-            progress.close()
+            title = (f"{case_obj.name}: {case_obj.method.upper()}, {prepared.state.n} particles, "
+                     f"t_end = {case_obj.time.end:g} s -> {out}/")
+            summary = _execute(title, case_obj.time.end, quiet, out,
+                               lambda progress: api.run(prepared, out, on_progress=progress,
+                                                        on_warning=progress.warning).summary)
         finally:
             lock.release()
+    _finish(summary, out, quiet)
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
+@_set_option
+@click.option("--threads", type=click.IntRange(1, 1024), default=None, help="Numba threads (default: all cores).")
+@click.option("--quiet", is_flag=True, help="No progress bar or summary.")
+def resume(run_dir, overrides, threads, quiet):
+    """Continue the run in RUN_DIR from its newest checkpoint (time.checkpoint_interval writes them);
+    --set may change time.end, the output and checkpoint intervals and checks."""
+    with stop_on_signals(_notice) as stop:
+        from . import api   # the solver stack loads after argument parsing
+        from .rundir import lock_folder   # with the solver stack, as above
+        if threads:
+            numba_threads(threads)
+        out = Path(run_dir)
+        try:
+            lock = lock_folder(out)   # before reading the checkpoint: a run still writing there is refused
+        except CaseError as err:
+            _bad_input(err)
+        try:
+            try:
+                case_obj, checkpoint = api.read_resume(out, list(overrides))
+            except CaseError as err:
+                _bad_input(err)
+            if stop.requested:
+                _interrupted(f"by {stop.name} before the run resumed", stop.exit_status)
+            title = (f"{case_obj.name}: {case_obj.method.upper()}, {checkpoint.state.n} particles, from the "
+                     f"checkpoint at t = {checkpoint.time:g} s to {case_obj.time.end:g} s -> {out}/")
+            summary = _execute(title, case_obj.time.end, quiet, out,
+                               lambda progress: api.resume(out, on_progress=progress, on_warning=progress.warning,
+                                                           loaded=(case_obj, checkpoint)).summary)
+        finally:
+            lock.release()
+    _finish(summary, out, quiet)
+
+
+def _execute(title: str, end: float, quiet: bool, out: Path, start):
+    """Run `start(progress)` with a progress line, turning what escapes the time loop into exits."""
+    if not quiet:
+        click.echo(title, err=True)
+    progress = Progress(end, not quiet)
+    try:
+        return start(progress)
+    except CaseError as err:
+        progress.close()
+        _bad_input(err)
+    except OSError as err:
+        progress.close()
+        click.echo(f"error: writing outputs in {out}/ failed: {err.strerror or err}"
+                   + (f" ({err.filename})" if err.filename else ""), err=True)
+        sys.exit(EXIT_FAILED)
+    except KeyboardInterrupt:   # outside the time loop (which catches its own), e.g. while writing
+        progress.close()
+        _interrupted("while writing outputs")
+    finally:
+        progress.close()
+
+
+def _finish(summary, out: Path, quiet: bool):
+    """The summary on the console and the exit status of a run."""
     if not quiet:
         _print_summary(summary, out)
     if summary.completed:

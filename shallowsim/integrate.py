@@ -4,10 +4,13 @@ The loop knows a method only through the `method.Method` interface: `acceleratio
 velocity)`, `stable_dt(state, cfl)`, `constrain(state, velocity)` (keep particles inside after
 a position update), `adapt(state)` (particles in, out, merged) and `check(state)`. Between steps
 it reads the stop flag that signals set (interrupts.py) and asks the run monitor (monitor.py)
-whether the state has become impossible or the progress slow.
+whether the state has become impossible or the progress slow. With `on_checkpoint` it hands out,
+every `time.checkpoint_interval`, what it carries between steps (`LoopCarry`); a loop given that
+back continues the run as if it had never stopped.
 """
 from __future__ import annotations
 
+import math
 import time as _time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -93,6 +96,19 @@ class LoopResult:
     stop_signal: str | None = None   # the signal that interrupted the run (SIGINT, SIGTERM...)
 
 
+@dataclass
+class LoopCarry:
+    """What the loop carries from one step to the next besides the particles and the method: with
+    them, a run continued from it takes the same steps as one that never stopped."""
+    acceleration: np.ndarray     # a(x, u*) of the last step: Newmark's next predictor uses it
+    output_times: list           # the output times written so far
+
+
+def next_checkpoint_time(time: float, interval: float) -> float:
+    """The first multiple of `interval` after `time` (checkpoints never shorten a step)."""
+    return (math.floor(time / interval + 1e-9) + 1) * interval
+
+
 def check_state(state, method) -> str | None:
     """A one-line description of the first bad particle, or None when the state is sound."""
     bad = ~np.isfinite(state.position).all(axis=1)
@@ -119,15 +135,20 @@ def check_state(state, method) -> str | None:
 def run_loop(state, method, time_spec, *, g: float, manning,
              on_output: Callable[[object], None],
              on_progress: Callable[[float, float, int, float], None] | None = None,
-             monitor=None, stop=None) -> LoopResult:
+             monitor=None, stop=None, carry: LoopCarry | None = None,
+             on_checkpoint: Callable[[object, LoopCarry], None] | None = None) -> LoopResult:
     """Advance `state` to time_spec.end, calling `on_output(state)` at every output time.
 
     `stop` (an interrupts.StopRequest) ends the run after the step in progress once a signal set
     it; `monitor` (a monitor.RunMonitor) stops it when the state becomes impossible and says when
-    progress slows."""
+    progress slows. `carry` continues a run from a checkpoint (no first evaluation, no output at
+    its time); `on_checkpoint(state, carry)` is called after the step that passes each multiple of
+    time_spec.checkpoint_interval, and when a signal stops the run."""
     integrator = make_integrator(time_spec)
     times = time_spec.output_times()
-    written = []
+    written = [] if carry is None else list(carry.output_times)
+    interval = time_spec.checkpoint_interval if on_checkpoint is not None else None
+    next_checkpoint = next_checkpoint_time(state.time, interval) if interval else math.inf
     start = _time.perf_counter()
     particle_steps = 0
     startup = 0.0
@@ -137,20 +158,27 @@ def run_loop(state, method, time_spec, *, g: float, manning,
         wall = _time.perf_counter() - start - startup
         return LoopResult(status, message, state.step, wall, written, particle_steps, startup, stop_signal)
 
-    def interrupted(name):
+    def interrupted(name, between_steps=True):
+        if interval and between_steps:   # the state is whole between steps: resuming loses nothing
+            on_checkpoint(state, LoopCarry(acc.copy(), list(written)))
         return result("interrupted", f"interrupted by {name} at step {state.step}, t = {state.time:.6g} s", name)
 
+    acc = None
     try:
-        acc = method.accelerations(state, state.velocity)
-        problem = check_state(state, method)
-        if problem:
-            return result("failed", problem)
-        if monitor is not None:
-            monitor.start(state, method, time_spec)
-        on_output(state)
-        written.append(float(state.time))
+        if carry is None:
+            acc = method.accelerations(state, state.velocity)
+            problem = check_state(state, method)
+            if problem:
+                return result("failed", problem)
+            if monitor is not None:
+                monitor.start(state, method, time_spec)
+            on_output(state)
+            written.append(float(state.time))
+            next_out = 1
+        else:
+            acc = np.array(carry.acceleration)
+            next_out = int(np.searchsorted(times, state.time * (1.0 + 1e-12), side="right"))
         startup = _time.perf_counter() - start   # first evaluation (compiles on a cold cache) and output
-        next_out = 1
         end = time_spec.end
         while next_out < len(times):
             if stop is not None and stop.requested:   # between steps: the state and the files are whole
@@ -187,10 +215,15 @@ def run_loop(state, method, time_spec, *, g: float, manning,
                 on_output(state)
                 written.append(float(state.time))
                 next_out += 1
+            if state.time >= next_checkpoint * (1.0 - 1e-12) and next_out < len(times):
+                on_checkpoint(state, LoopCarry(acc.copy(), list(written)))
+                next_checkpoint = next_checkpoint_time(state.time, interval)
             if on_progress is not None:
                 on_progress(state.time, end, state.step, dt)
+        if interval:   # at the end too: `resume --set time.end=...` takes the run further
+            on_checkpoint(state, LoopCarry(acc.copy(), list(written)))
     except OutputError as err:   # the files so far stay indexed; the run cannot go on without its outputs
         return result("failed", f"step {state.step}, t = {state.time:.6g} s: {err}")
     except KeyboardInterrupt:   # no stop flag in this thread, or a caller that raises it on purpose
-        return interrupted("SIGINT")
+        return interrupted("SIGINT", between_steps=False)
     return result("completed", "completed")

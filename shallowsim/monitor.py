@@ -106,6 +106,18 @@ class RunMonitor:
                 self.warn(f"time.dt = {time_spec.dt:g} s is {time_spec.dt / stable:.3g} x the stable step at "
                           f"CFL 1 ({stable:.3g} s): the run is likely to blow up")
 
+    _CARRIED = ("bounds", "speed_limit", "energy0", "energy_peak", "dt0", "dt_min", "dt_level", "max_speed", "slow_warned")
+
+    def carried(self) -> dict:
+        """What a checkpoint keeps: the references and extremes so far (the pace is measured anew)."""
+        return {name: getattr(self, name) for name in self._CARRIED}
+
+    def carry_on(self, carried: dict, state) -> None:
+        """Continue from a checkpoint's record instead of `start`."""
+        for name in self._CARRIED:
+            setattr(self, name, carried[name])
+        self.recent.append((self.clock(), state.time))
+
     def step_size(self, state, method, dt: float, cfl: bool) -> str | None:
         """Before a step of `dt`: a failure message when a CFL step has collapsed, else None (warnings said)."""
         if not cfl:

@@ -102,21 +102,33 @@ class SeriesWriter:
     the cause; the indexes then list exactly the files that exist and are whole.
     """
 
-    def __init__(self, directory: Path, name: str, formats=("vtu", "xdmf")):
+    def __init__(self, directory: Path, name: str, formats=("vtu", "xdmf"), steps: list | None = None):
+        """A new series (earlier files of the name are removed), or with `steps` (those a checkpoint
+        recorded) the continuation of one: its later steps' files go, its indexes list `steps`."""
         self.directory = Path(directory)
         self.name = name
         self.formats = tuple(formats)
-        self.steps: list[tuple[float, str, str]] = []   # (time, vtu file, xdmf grid xml)
+        self.steps: list[tuple[float, str, str]] = [tuple(s) for s in steps or []]   # (time, vtu, xdmf xml)
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            self._remove_stale()
+            kept = {f for step in self.steps for f in self._files_of(step)}
+            if self.steps:   # the indexes are replaced whole below, never missing in between
+                kept |= {self.pvd_path.name, self.xdmf_path.name}
+            self._remove_stale(keep=kept)
             info = os.stat(self.directory)
         except OSError as err:
             raise OutputError(f"{self.directory}: {_cause(err)}") from None
         self.identity = (info.st_dev, info.st_ino)   # a folder removed and made again is not ours
         self.folder_lost = False                     # removed or replaced: nothing more is written there
+        if self.steps:
+            self._check_folder()       # every step it continues from must still be there
+            try:
+                self._replace_indexes()
+            except OSError as err:
+                raise OutputError(f"writing the indexes of {self.name} in {self.directory} failed: "
+                                  f"{_cause(err)}") from None
 
-    def _remove_stale(self) -> None:
+    def _remove_stale(self, keep: set = frozenset()) -> None:
         """Delete files of an earlier run of the same series so no index points at old data.
 
         Only this series' own names match (`<name>_NNNNN.vtu/.h5`, the two indexes, their
@@ -126,7 +138,7 @@ class SeriesWriter:
         name = re.escape(self.name)
         own = re.compile(rf"(?:{name}_\d{{5,}}\.(?:vtu|h5)|{name}\.(?:pvd|xdmf))(?:\.tmp)?|summary\.json\.tmp")
         for path in self.directory.iterdir():
-            if own.fullmatch(path.name) and path.is_file():
+            if own.fullmatch(path.name) and path.is_file() and path.name not in keep:
                 path.unlink()
 
     @property

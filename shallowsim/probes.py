@@ -73,6 +73,15 @@ class AppendedCSV:
         self.pending: list[str] = []
         with open(self.path, "w") as fh:
             fh.write(header + "\n")
+        self.size = self.path.stat().st_size   # the bytes written whole so far
+
+    def continue_file(self) -> None:
+        """After a checkpoint is read back: cut the file to what it held then (the run that wrote
+        it may have gone further before it stopped)."""
+        if not self.path.exists() or self.path.stat().st_size < self.size:
+            raise OSError(f"{self.path.name} is shorter than the checkpoint recorded")
+        with open(self.path, "r+") as fh:
+            fh.truncate(self.size)
 
     def add(self, line: str) -> None:
         self.pending.append(line)
@@ -91,6 +100,7 @@ class AppendedCSV:
                 fh.truncate(size)
             raise
         self.pending.clear()
+        self.size = self.path.stat().st_size
 
 
 class Recorder:
@@ -233,6 +243,12 @@ class Recorder:
             self._update_envelope(state)
         self._sample(state)
         self._schedule(state.time)
+
+    def continue_files(self) -> None:
+        """A recorder read back from a checkpoint: its CSV files cut back to the checkpoint's time."""
+        for csv in (self.gauge_csv, self.section_csv):
+            if csv is not None:
+                csv.continue_file()
 
     def at_output(self, state) -> None:
         for csv in (self.gauge_csv, self.section_csv):

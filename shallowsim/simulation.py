@@ -22,8 +22,9 @@ import yaml
 from . import __version__
 from .analysis import reference_errors, tracks_history, worst_of
 from .case import Case, probe_points
+from .checkpoint import Checkpoint, write_checkpoint
 from .errors import OutputError
-from .integrate import LoopResult, run_loop
+from .integrate import LoopCarry, LoopResult, run_loop
 from .interrupts import stop_on_signals
 from .machine import process_identity
 from .method import Method, method_spec
@@ -81,10 +82,13 @@ def initial_bounds(case: Case, state: ParticleState) -> InitialBounds:
 class _Outputs:
     """The run's time series in a folder: particles (VTU/PVD and XDMF/HDF5) and the method's cells."""
 
-    def __init__(self, out_dir: Path, case: Case, method: Method):
+    def __init__(self, out_dir: Path, case: Case, method: Method, series: dict | None = None):
+        """New series, or with `series` (a checkpoint's) the continuation of those written."""
+        series = series or {}
         self.method = method
-        self.particles = SeriesWriter(out_dir, case.name)
-        self.cells = SeriesWriter(out_dir, f"{case.name}_cells", formats=("vtu",)) if method.writes_cells else None
+        self.particles = SeriesWriter(out_dir, case.name, steps=series.get("particles"))
+        self.cells = (SeriesWriter(out_dir, f"{case.name}_cells", formats=("vtu",), steps=series.get("cells"))
+                      if method.writes_cells else None)
 
     def __call__(self, state: ParticleState) -> None:
         self.particles.write(state.time, state.position,
@@ -101,19 +105,33 @@ class _Outputs:
     def folder_lost(self) -> bool:
         return self.particles.folder_lost or (self.cells is not None and self.cells.folder_lost)
 
+    @property
+    def series(self) -> dict:
+        """The steps each series has indexed, as a checkpoint keeps them."""
+        out = {"particles": list(self.particles.steps)}
+        if self.cells is not None:
+            out["cells"] = list(self.cells.steps)
+        return out
+
 def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_warning=None,
-        recorder: Recorder | None = None) -> RunSummary:
+        recorder: Recorder | None = None, resume: Checkpoint | None = None) -> RunSummary:
     """Run to the end time; with `out_dir`, write the time series and summary.json there (without,
     nothing is written). Returns the summary. The case's gauges, sections and envelopes go to
     `recorder` (made here when None).
 
     Stop signals (SIGINT, SIGTERM, SIGHUP) end the run after the step in progress (status
     interrupted); with `out_dir` the folder is locked for the run (FolderBusy, a CaseError, when
-    another live run holds it). `on_warning(message)` hears what the run monitor says."""
+    another live run holds it). `on_warning(message)` hears what the run monitor says.
+
+    With `resume` (a checkpoint read from `out_dir`, whose state and method `prepared` holds) the
+    run continues from it: the series, the probe files and the record go on where it left them.
+    With time.checkpoint_interval and `out_dir`, checkpoints go to `out_dir/checkpoints/`."""
     case, state, method = prepared.case, prepared.state, prepared.method
+    if resume is not None:
+        recorder = resume.recorder
     if recorder is None and not case.probes.empty:
         recorder = Recorder(case.probes, case.domain, case.bed, method, Path(out_dir) if out_dir else None)
-    initial_volume = state.total_volume
+    initial_volume = resume.initial_volume if resume is not None else state.total_volume
     started = _time.time()
     identity = process_identity()
     command, versions, commit = shlex.join(sys.argv), _versions(), _git_commit()
@@ -128,6 +146,8 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
             on_warning(message)
 
     monitor = RunMonitor(case.checks, initial_bounds(case, state), case.g, on_warning=warn)
+    if resume is not None:
+        monitor.carry_on(resume.monitor, state)
 
     def summary(result: LoopResult | None, status: str, message: str = "") -> RunSummary:
         final_volume = state.total_volume
@@ -156,9 +176,10 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
             volume_balance=(final_volume - initial_volume - flow["volume_in"] + flow["volume_out"]
                             if flow is not None else None),
             diagnostics=method.diagnostics(), checks=monitor.report(), warnings=list(warnings),
-            stop_signal=result.stop_signal if result else None)
+            stop_signal=result.stop_signal if result else None,
+            resumed_at=resume.time if resume is not None else None)
 
-    history = []   # errors at every output time, for the references that are measured so
+    history = list(resume.history) if resume is not None else []   # errors at every output time, where measured so
 
     def on_output(s: ParticleState) -> None:
         if outputs is not None:   # first: it finds a folder removed or replaced before anything else writes there
@@ -173,6 +194,15 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
             log.write(f"output t = {s.time:.6g} s, step {s.step}, {_time.time() - started:.1f} s since the start")
         if tracks_history(case):
             history.append(reference_errors(case, method, s))
+
+    def on_checkpoint(s: ParticleState, carry: LoopCarry) -> None:
+        record = Checkpoint(__version__, case.name, case.method, float(s.time), int(s.step), s, method, carry,
+                            recorder, outputs.series, monitor.carried(), initial_volume, list(history))
+        try:
+            path = write_checkpoint(Path(out_dir), record)
+        except OSError as err:
+            raise OutputError(f"writing a checkpoint in {out_dir} failed: {_cause(err)}") from None
+        log.write(f"checkpoint t = {s.time:.6g} s, step {s.step}: {path.name}")
 
     def on_step(t, end, step, dt) -> None:
         if recorder is not None:
@@ -196,19 +226,25 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
                 log.write(f"case {case.name} ({case.source_path or 'in memory'}), method {case.method}, "
                           f"{state.n} particles, t_end {case.time.end:g} s; "
                           + ", ".join(f"{k} {v}" for k, v in versions.items()))
+                if resume is not None:
+                    log.write(f"resumed from the checkpoint at t = {resume.time:.6g} s, step {resume.step}")
                 for warning in case.warnings:
                     log.write(f"warning: {warning}")
                 if lock.took_over and lock.depth == 1:   # a caller that took the lock first has said it
                     warn(f"{out_dir}: took over the lock left by a run that is gone ({describe_owner(lock.took_over)})")
-                outputs = _Outputs(Path(out_dir), case, method)
+                outputs = _Outputs(Path(out_dir), case, method, resume.series if resume is not None else None)
+                if resume is not None and recorder is not None:
+                    recorder.continue_files()
                 write_json(summary_path, summary(None, "running").to_dict())
             except (OutputError, OSError) as err:
                 log = None
                 result = LoopResult("failed", f"cannot write outputs in {out_dir}: {_cause(err)}", state.step, 0.0)
         if result is None:
             try:
+                checkpoints = on_checkpoint if outputs is not None and case.time.checkpoint_interval else None
                 result = run_loop(state, method, case.time, g=case.g, manning=case.manning, on_output=on_output,
-                                  on_progress=on_step, monitor=monitor, stop=stop)
+                                  on_progress=on_step, monitor=monitor, stop=stop,
+                                  carry=resume.carry if resume is not None else None, on_checkpoint=checkpoints)
             except OSError as err:  # a probe file that cannot be written: keep what was written and say why
                 result = LoopResult("failed", f"cannot write outputs in {out_dir}: {_cause(err)}", state.step, 0.0)
         if outputs is not None:

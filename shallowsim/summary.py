@@ -54,6 +54,7 @@ class RunSummary:
     checks: dict = field(default_factory=dict)     # the failure checks' limits and what the run reached (monitor.py)
     warnings: list = field(default_factory=list)   # what the run monitor said (slow progress, time step)
     stop_signal: str | None = None        # SIGINT, SIGTERM...: what interrupted the run
+    resumed_at: float | None = None       # the checkpoint's time, when the run continued one
 
     @property
     def completed(self) -> bool:
@@ -84,8 +85,9 @@ class RunSummary:
         for key in ("diagnostics", "probes"):
             if not data[key]:
                 del data[key]
-        if data["stop_signal"] is None:
-            del data["stop_signal"]
+        for key in ("stop_signal", "resumed_at"):
+            if data[key] is None:
+                del data[key]
         if not self.completed:   # errors are measured on completed runs only
             del data["errors"]
         return data
