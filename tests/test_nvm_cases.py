@@ -48,10 +48,11 @@ def _volume_checks(prepared, initial_volume, momentum_tolerance=1e-3):
 
 
 # --------------------------------------------------------------------------- lake at rest (C-property)
-def test_stagnation_lake_at_rest_200s():
-    case, prep, result = run_in_memory("stagnation", ["particles.spacing=5"], method="nvm")
+@pytest.mark.parametrize("end", [60.0, pytest.param(200.0, marks=pytest.mark.slow)])   # 200 s: the bundled run
+def test_stagnation_lake_at_rest(end):
+    case, prep, result = run_in_memory("stagnation", ["particles.spacing=5", f"time.end={end}"], method="nvm")
     assert result.status == "completed", result.message
-    assert prep.state.time == pytest.approx(200.0)
+    assert prep.state.time == pytest.approx(end)
     errors = reference_errors(case, prep.method, prep.state)
     assert errors["max_speed"] <= 1e-8                     # measured 3e-11
     assert errors["max_free_surface_deviation"] <= 1e-8    # measured 4e-11

@@ -37,7 +37,7 @@ def _run(name, overrides=()):
 
 @pytest.mark.parametrize("name, end, depth_tolerance", [
     ("bump_subcritical", 40, 0.005),      # measured 0.0011 (0.1 m spacing)
-    ("bump_transcritical", 60, 0.01),     # measured 0.0037
+    pytest.param("bump_transcritical", 60, 0.01, marks=pytest.mark.slow),   # measured 0.0037; 30-80 s
 ])
 def test_bump_steady_states(name, end, depth_tolerance):
     case, prep, initial_volume = _run(name, [f"time.end={end}", f"time.output_interval={end}"])

@@ -78,6 +78,7 @@ def test_hydrograph_delivers_its_volume(tmp_path):
     assert np.all(prep.state.depth > 0) and np.all(np.isfinite(prep.state.velocity))
 
 
+@pytest.mark.slow   # 50-150 s; make test keeps NVM's open edges in the uniform-flow, hydrograph and channel tests
 def test_bump_subcritical_steady_state():
     """bump_subcritical at 0.25 m, 30 s (the issue's 0.1 m, 200 s run is in the slow suite):
     measured L1 0.25 %, discharge within 0.85 %."""

@@ -198,6 +198,7 @@ initial:
 """
 
 
+@pytest.mark.slow   # 30-90 s; the plain beach run-up keeps the 2D wet-edge remap in make test
 def test_beach_runup_in_a_channel_completes_and_conserves_volume(tmp_path):
     """The 1D beach run-up as a 2D channel with NVM's own wet edge (no cross-sections moving as one):
     the bore runs up the beach and back, the cells remapped each time one tangles. Measured at 1 m:
