@@ -50,6 +50,118 @@ def seed_particles(domain: Domain, spacing: float, layout: str = "square",
     return Seeding(positions, areas, spacing)
 
 
+def graded_edges(depth_along, surface_along, lo: float, hi: float, spacing: float, dim: int, growth: float,
+                 samples_per_cell: int = 16) -> np.ndarray:
+    """Cell edges on [lo, hi] whose masses grow by at most a factor 1 + `growth` per cell away from jumps.
+
+    `depth_along(s)` and `surface_along(s)` are the initial depth and free surface as functions of
+    the coordinate s alone. The lattice gives a cell the mass h0 spacing^dim, so a jump of the free
+    surface (a dam) is a mass jump, which a particle method cannot hold as a contact (10 : 1 left
+    a 24 % dip in SPH's dam-break plateau). At each jump between wet states the deep side's masses
+    come down to the shallow side's and grow back by 1 + `growth` per cell, its cells refined near
+    the jump to (m / h0)^(1/dim). Elsewhere the lattice's masses are kept; an edge falls on every
+    jump, so each cell carries the water of one state.
+    """
+    count = max(8, int(math.ceil(samples_per_cell * (hi - lo) / spacing)))
+    jumps, _ = surface_jumps(surface_along, np.linspace(lo, hi, count + 1))
+    stops = np.concatenate([[lo], jumps, [hi]])
+    # samples that end on every jump, so none straddles one (it would squeeze its neighbour cell)
+    pieces = [np.linspace(a, b, max(2, int(math.ceil(samples_per_cell * (b - a) / spacing))) + 1)[:-1]
+              for a, b in zip(stops[:-1], stops[1:])]
+    fine = np.concatenate(pieces + [[hi]])
+    sides = np.cumsum([len(piece) for piece in pieces])[:-1] - 1   # the sample just before each jump
+    count = len(fine) - 1
+    mid = 0.5 * (fine[1:] + fine[:-1])
+    steps = np.diff(fine)
+    depth = np.asarray(depth_along(mid), dtype=float)
+    wet = depth > 0
+    nominal = np.where(wet, depth * spacing ** dim, np.inf)
+    mass = nominal.copy()
+    for k in sides:   # jump between samples k and k + 1
+        if not (wet[k] and wet[k + 1]):
+            continue
+        ahead = range(k, -1, -1) if depth[k] > depth[k + 1] else range(k + 1, count)
+        allowed = min(nominal[k], nominal[k + 1])
+        for c in ahead:   # into the deep side, until its own masses are reached
+            if not wet[c] or allowed >= nominal[c]:
+                break
+            mass[c] = min(mass[c], allowed)
+            allowed *= 1.0 + growth * steps[c] / (mass[c] / depth[c]) ** (1.0 / dim)
+    density = np.where(wet, (depth / np.where(wet, mass, 1.0)) ** (1.0 / dim), 1.0 / spacing)  # cells per metre
+    cumulative = np.concatenate([[0.0], np.cumsum(density * steps)])
+    edges = [np.array([lo])]
+    for a, b in zip(stops[:-1], stops[1:]):
+        ca, cb = np.interp([a, b], fine, cumulative)
+        n = max(1, int(round(cb - ca)))
+        edges.append(np.interp(ca + (cb - ca) * np.arange(1, n + 1) / n, cumulative, fine))
+        edges[-1][-1] = b
+    return np.concatenate(edges)
+
+
+def surface_jumps(surface_along, fine, relative: float = 1e-3):
+    """Discontinuities of the free surface sampled at the midpoints of `fine`: their positions (by
+    bisection, to round-off) and the index k of the sample just before each. A steep but continuous
+    stretch is not a jump: after bisection its change vanishes, a jump's stays."""
+    mid = 0.5 * (fine[1:] + fine[:-1])
+    surface = np.asarray(surface_along(mid), dtype=float)
+    change = np.abs(np.diff(surface))
+    scale = max(float(np.max(np.abs(surface))), 1e-300)
+    positions, sides = [], []
+    for k in np.nonzero(change > relative * scale)[0]:
+        a, b = mid[k], mid[k + 1]
+        ea = surface[k]
+        for _ in range(64):
+            c = 0.5 * (a + b)
+            if c <= a or c >= b:
+                break
+            if float(surface_along(np.array([c]))[0]) == ea:
+                a = c
+            else:
+                b = c
+        left, right = surface_along(np.array([a, b]))
+        if abs(right - left) > 0.5 * change[k]:
+            positions.append(0.5 * (a + b))
+            sides.append(int(k))
+    return np.array(positions), np.array(sides, dtype=np.int64)
+
+
+def seed_graded(domain: Domain, spacing: float, direction, depth_along, surface_along, growth: float,
+                estimate: bool = False):
+    """Cells graded along `direction` (see graded_edges): a line of cells in 1D; in 2D columns across
+    the direction, each cut into square-ish cells of its own width and clipped to the domain.
+
+    With `estimate`, only the number of cells (cheap), so a requested count can be met by
+    adjusting `spacing`.
+    """
+    if domain.dim == 1:
+        a, b = domain.vertices[0, 0], domain.vertices[1, 0]
+        edges = graded_edges(depth_along, surface_along, a, b, spacing, 1, growth)
+        if estimate:
+            return len(edges) - 1
+        x = 0.5 * (edges[1:] + edges[:-1])
+        return Seeding(np.column_stack([x, np.zeros(len(x))]), np.diff(edges), spacing)
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    across = np.array([-d[1], d[0]])
+    s_all, t_all = domain.vertices @ d, domain.vertices @ across
+    edges = graded_edges(depth_along, surface_along, s_all.min(), s_all.max(), spacing, 2, growth)
+    t_lo, t_hi = t_all.min(), t_all.max()
+    rows = np.maximum(1, np.round((t_hi - t_lo) / np.diff(edges)).astype(np.int64))
+    if estimate:
+        return int(round(np.sum(rows) * domain.area / ((s_all.max() - s_all.min()) * (t_hi - t_lo))))
+    cells, full = [], []
+    for a, b, n in zip(edges[:-1], edges[1:], rows):
+        t = t_lo + np.arange(n + 1) * ((t_hi - t_lo) / n)
+        for c, e in zip(t[:-1], t[1:]):
+            corners = np.array([[a, c], [b, c], [b, e], [a, e]])
+            cells.append(corners[:, :1] * d + corners[:, 1:] * across)
+            full.append((b - a) * (e - c))
+    positions, areas, kept = _clip_cells(domain, cells, return_kept=True)
+    positions, areas = _merge_slivers(positions, areas, np.asarray(full)[kept] / 3.0)
+    positions = _pull_inside(domain, positions, 0.01 * spacing)
+    return Seeding(positions, areas, spacing)
+
+
 def _pull_inside(domain: Domain, positions: np.ndarray, margin: float) -> np.ndarray:
     """Move centroids that fell outside the domain just inside it.
 
@@ -174,8 +286,8 @@ def _polar_cells(domain: Domain, spacing: float, center):
     return cells
 
 
-def _clip_cells(domain: Domain, cells):
-    """Clip each cell to the domain; return centroids and areas of the non-empty pieces."""
+def _clip_cells(domain: Domain, cells, return_kept: bool = False):
+    """Clip each cell to the domain; return centroids and areas of the non-empty pieces (and their cells' indices)."""
     verts = domain.vertices
     all_vertices = np.concatenate(cells)
     counts = np.array([len(cell) for cell in cells])
@@ -185,7 +297,8 @@ def _clip_cells(domain: Domain, cells):
     positions, areas = [], []
     lo_d, hi_d = domain.bounds
     tiny = 1e-14 * max(domain.area, 1.0)
-    for cell, all_in in zip(cells, corner_inside):
+    kept = []
+    for index, (cell, all_in) in enumerate(zip(cells, corner_inside)):
         if all_in and not _has_vertex_inside(verts, cell):
             a, ctr = polygon_centroid(cell)
         else:
@@ -196,6 +309,9 @@ def _clip_cells(domain: Domain, cells):
         if a > tiny:
             positions.append(ctr)
             areas.append(a)
+            kept.append(index)
+    if return_kept:
+        return np.array(positions), np.array(areas), np.array(kept, dtype=np.int64)
     return np.array(positions), np.array(areas)
 
 
@@ -246,14 +362,15 @@ def _merge_slivers(positions, areas, min_area):
     return pos, new_areas[keep]
 
 
-def seed_state(case) -> ParticleState:
-    """Particles on the case's lattice, each carrying (initial depth x cell area) of water.
+def seed_state(case, seeding: Seeding | None = None) -> ParticleState:
+    """Particles on the case's lattice (or the given cells), each carrying (initial depth x cell area) of water.
 
     Cells that would be dry (depth 0) get no particle; the case's checks have made sure
     that some lattice point is wet.
     """
-    seeding = seed_particles(case.domain, case.particles.spacing, case.particles.layout or "square",
-                             case.particles.center, case.particles.count_requested)
+    if seeding is None:
+        seeding = seed_particles(case.domain, case.particles.spacing, case.particles.layout or "square",
+                                 case.particles.center, case.particles.count_requested)
     pos = seeding.position
     depth = case.initial.depth_at(pos, case.bed)
     wet = depth > 0

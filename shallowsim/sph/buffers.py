@@ -23,6 +23,7 @@ class ParticleBuffers(OpenEdges):
         super().__init__(domain, spacing, g)
         self.layers = int(layers)
         self.next_id = 0
+        self.volume_scale = 1.0   # water of a new particle over its cell's depth x area (fitted masses)
 
     # ------------------------------------------------------------------ set-up
     def seed(self, state, bed, time: float = 0.0) -> None:
@@ -40,7 +41,7 @@ class ParticleBuffers(OpenEdges):
         n = len(pos)
         depth = np.full(n, frame.depth)
         velocity = np.tile(frame.normal_velocity * frame.normal, (n, 1))
-        volume = depth * self.spacing * frame.lane_width
+        volume = depth * self.spacing * frame.lane_width * self.volume_scale
         ids = self.next_id + np.arange(n)
         self.next_id += n
         state.append(pos, velocity, volume, depth, bed(pos), ids, np.full(n, code))

@@ -138,10 +138,16 @@ def shepard(pos, mass, depth, smoothing, is_real, offsets, nbr, dim, kind, suppo
 @njit(cache=True, parallel=True)
 def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr,
                   dim, kind, support, shift, norm, g, form, viscosity, alpha, beta, eps_rel,
-                  correction, moment_fix, acc):
+                  correction, moment_fix, reconstruct, vel_grad, acc):
     """Momentum equation: free-surface (pressure) term and artificial viscosity, per form (SPEC §2).
 
     Kernel gradients are grad_i W(r, l) = G(l) (x_i - x_j) with G = norm (f'/q) / l^(dim+2).
+
+    With `reconstruct` (MUSCL-type), the viscosity acts on the velocity jump between the two
+    particles less what their velocity gradients (`vel_grad`, see velocity_gradient) explain:
+    the jump (u_i - u_j).r, r = x_i - x_j, loses minmod(r^T G_i r, r^T G_j r, jump), so a linear
+    velocity field (smooth compression or expansion) feels none, a shock (one side flat) all of
+    it, and the jump never changes sign. The jump is symmetric in i and j: momentum is conserved.
 
     With `moment_fix`, the difference term P_i = sum_j V_j (q_j - q_i) G_ij (q = eta in the
     balanced form, the bed z in the conservative one) is replaced by B_i^-1 P_i, B_i =
@@ -197,6 +203,8 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
             grad = 0.5 * (grad_i + grad_j)  # symmetrised kernel gradient
             lsum = li + lj
             vr = (ui - vel[j, 0]) * dx + (vi - vel[j, 1]) * dy
+            if reconstruct:
+                vr = _reconstructed_jump(vr, dx, dy, vel_grad, i, j)
             if viscosity == RIEMANN:
                 pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * vr / math.sqrt(r2 + eps_rel2 * lsum * lsum)
             elif vr < 0.0:
@@ -256,6 +264,112 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
             ay -= cy
         acc[i, 0] = ax
         acc[i, 1] = ay
+
+
+@njit(cache=True, inline="always")
+def _reconstructed_jump(jump, dx, dy, vel_grad, i, j):
+    """The velocity jump along r = (dx, dy) less the part both ends' gradients explain (minmod)."""
+    gi = dx * (vel_grad[i, 0, 0] * dx + vel_grad[i, 0, 1] * dy) + dy * (vel_grad[i, 1, 0] * dx + vel_grad[i, 1, 1] * dy)
+    gj = dx * (vel_grad[j, 0, 0] * dx + vel_grad[j, 0, 1] * dy) + dy * (vel_grad[j, 1, 0] * dx + vel_grad[j, 1, 1] * dy)
+    if gi * gj > 0.0 and gi * jump > 0.0:
+        return jump - math.copysign(min(abs(gi), abs(gj), abs(jump)), jump)
+    return jump
+
+
+@njit(cache=True, parallel=True)
+def velocity_gradient(pos, vel, mass, depth, smoothing, is_real, offsets, nbr, dim, kind, support, shift, norm,
+                      limit, out):
+    """Velocity gradients out[i, a, b] = d u_a / d x_b of the real particles, exact for a linear field.
+
+    With grad_i W_ij = w_ij d_ij (d = x_j - x_i, w > 0), G_i = S_i M_i^-1 where
+    S_i = sum_j V_j w_ij (u_j - u_i) d_ij^T and M_i = sum_j V_j w_ij d_ij d_ij^T (symmetric; ~I in a
+    full neighbourhood), M's eigenvalues kept >= MOMENT_MIN as in the difference terms. With `limit`,
+    Barth-Jespersen limited (see _barth_jespersen).
+    """
+    n = pos.shape[0]
+    for i in prange(n):
+        if not is_real[i]:
+            continue
+        xi, yi = pos[i, 0], pos[i, 1]
+        ui, vi = vel[i, 0], vel[i, 1]
+        l = smoothing[i]
+        inv_l2 = 1.0 / (l * l)
+        gnorm = norm / ipow(l, dim + 2)
+        sxx = 0.0
+        sxy = 0.0
+        syx = 0.0
+        syy = 0.0
+        mxx = 0.0
+        mxy = 0.0
+        myy = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = nbr[k]
+            dx = pos[j, 0] - xi
+            dy = pos[j, 1] - yi
+            r2 = dx * dx + dy * dy
+            if r2 == 0.0:
+                continue
+            _, gq = kernel_q2(kind, r2 * inv_l2, dim, support, shift)
+            w = -gnorm * gq * mass[j] / depth[j]
+            du = vel[j, 0] - ui
+            dv = vel[j, 1] - vi
+            sxx += w * du * dx
+            sxy += w * du * dy
+            syx += w * dv * dx
+            syy += w * dv * dy
+            mxx += w * dx * dx
+            mxy += w * dx * dy
+            myy += w * dy * dy
+        if dim == 1:
+            out[i, 0, 0] = sxx / max(mxx, MOMENT_MIN)
+            out[i, 0, 1] = 0.0
+            out[i, 1, 0] = 0.0
+            out[i, 1, 1] = 0.0
+            continue
+        # rows of S times M^-1, M's eigenvalues floored (as _moment_solve does for B)
+        out[i, 0, 0], out[i, 0, 1] = _moment_solve(2, mxx, mxy, mxy, myy, sxx, sxy)
+        out[i, 1, 0], out[i, 1, 1] = _moment_solve(2, mxx, mxy, mxy, myy, syx, syy)
+    if limit:
+        _barth_jespersen(pos, vel, smoothing, is_real, offsets, nbr, dim, support, out)
+
+
+@njit(cache=True, parallel=True)
+def _barth_jespersen(pos, vel, smoothing, is_real, offsets, nbr, dim, support, grad):
+    """Scale each velocity component's gradient so that its reconstruction half-way to every neighbour
+    stays within the range of the particle's and its neighbours' values: the kernel-averaged gradient
+    is smooth across a particle-scale oscillation, so without this the jump minus it left the wiggles
+    behind a shock undamped; at an extremum the gradient drops to 0 and the viscosity acts in full."""
+    n = pos.shape[0]
+    for i in prange(n):
+        if not is_real[i]:
+            continue
+        xi, yi = pos[i, 0], pos[i, 1]
+        reach2 = (support * smoothing[i]) ** 2
+        for a in range(dim):
+            qi = vel[i, a]
+            top = qi
+            bottom = qi
+            for k in range(offsets[i], offsets[i + 1]):
+                j = nbr[k]
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                if dx * dx + dy * dy < reach2:
+                    top = max(top, vel[j, a])
+                    bottom = min(bottom, vel[j, a])
+            factor = 1.0
+            for k in range(offsets[i], offsets[i + 1]):
+                j = nbr[k]
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                if dx * dx + dy * dy >= reach2:
+                    continue
+                change = 0.5 * (grad[i, a, 0] * dx + grad[i, a, 1] * dy)
+                if change > 0.0:
+                    factor = min(factor, (top - qi) / change)
+                elif change < 0.0:
+                    factor = min(factor, (bottom - qi) / change)
+            grad[i, a, 0] *= factor
+            grad[i, a, 1] *= factor
 
 
 MOMENT_MIN = 0.05   # smallest eigenvalue of the first moment B used by moment_fix (at most 20x amplification)
@@ -345,3 +459,26 @@ def kernel_matrix(pos, smoothing, source, is_real, offsets, nbr, dim, kind, supp
             vals[k_out] = f * inv_ld
             k_out += 1
     return rows, cols, vals
+
+
+@njit(cache=True, parallel=True)
+def dry_cell_sums(points, smoothing, level, cell_pos, cell_area, cell_bed, offsets, nbr, dim, kind, support,
+                  shift, norm, weight_sum, drop):
+    """Over the dry seeding cells d within particle i's support: weight_sum_i = sum_d A_d W(x_i - x_d, l_i)
+    and drop_i = max_d (level_i - z_d), how far the particle's free surface stands above the dry
+    beds it reaches (> 0: a cliff of water over dry land; <= 0: a shoreline); -inf when none."""
+    for i in prange(points.shape[0]):
+        l = smoothing[i]
+        inv_ld = norm / ipow(l, dim)
+        total = 0.0
+        highest = -np.inf
+        for k in range(offsets[i], offsets[i + 1]):
+            d = nbr[k]
+            dx = points[i, 0] - cell_pos[d, 0]
+            dy = points[i, 1] - cell_pos[d, 1]
+            f, _ = kernel_q2(kind, (dx * dx + dy * dy) / (l * l), dim, support, shift)
+            if f > 0.0:
+                total += cell_area[d] * f * inv_ld
+                highest = max(highest, level[i] - cell_bed[d])
+        weight_sum[i] = total
+        drop[i] = highest

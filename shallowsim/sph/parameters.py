@@ -23,14 +23,26 @@ class SPHParameters:
     viscosity: str = option_choice("monaghan", ("monaghan", "riemann"))
     alpha: float = option_number(1.0, minimum=0, help="viscosity coefficient (Riemann: scales the source's (5.40))")
     beta: float = option_number(0.0, minimum=0, help="Monaghan's quadratic coefficient")
+    reconstruction: str = option_choice("none", ("none", "muscl", "muscl_bj"),
+                                        help="viscosity on the velocity jump the (minmod; muscl_bj: also "
+                                             "Barth-Jespersen limited) gradients leave")
     eps: float = option_number(0.01, exclusive_minimum=0, maximum=1.0, help="regularisation of 1/r, relative to l")
     momentum: str = option_choice("auto", ("auto", "conservative", "balanced", "source"))
-    initial_mass: str = option_choice("area", ("area", "fit"))
+    initial_mass: str = option_choice("area", ("area", "fit"),
+                                      help="fit: masses solve sum_j m_j W_ij = h0_i (no lattice bias); "
+                                           "area: cell depth x cell area")
+    seeding: str = option_choice("lattice", ("lattice", "graded"),
+                                 help="graded: cells refined on the deep side of free-surface jumps so "
+                                      "equal masses meet")
+    grading_length: float = option_number(0.05, exclusive_minimum=0, maximum=1.0,
+                                          help="graded: width of the refined zone, in units of the "
+                                               "domain's extent")
     moment_correction: bool = option_flag(True, help="difference terms (bed, or eta when balanced) exact for "
                                                      "linear fields")
 
 
 #: the source's own scheme (chapter 5): `sph: {preset: source}`
 SOURCE_PRESET = dict(kernel="gaussian_truncated", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
-                     correction="partial", viscosity="riemann", momentum="source")
+                     correction="partial", viscosity="riemann", momentum="source", initial_mass="area",
+                     seeding="lattice", reconstruction="none")
 PRESETS = {"source": SOURCE_PRESET}

@@ -14,14 +14,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.linalg import spsolve
+from scipy.sparse import csr_matrix, diags
+from scipy.sparse.linalg import bicgstab, spsolve
 
 from ..geometry import Domain
 from ..method import Method
 from . import kernels, pairs, walls
 from .buffers import ParticleBuffers
-from .seeding import seed
+from .seeding import initial_surface, seed
 from .parameters import SPHParameters
 from .neighbours import build_grid, neighbour_list
 
@@ -29,6 +29,20 @@ _FORMS = {"conservative": pairs.CONSERVATIVE, "balanced": pairs.BALANCED, "sourc
 _VISCOSITIES = {"riemann": pairs.RIEMANN, "monaghan": pairs.MONAGHAN}
 _CORRECTIONS = {"none": pairs.NO_CORRECTION, "partial": pairs.PARTIAL, "full": pairs.FULL}
 _GROWTH = 1.2   # variable l may grow by this factor within one evaluation before the list is rebuilt
+DIRECT_LIMIT = 20000   # mass fit: sparse LU up to this many unknowns, an iterative solve above
+FIT_RANGE = 10.0   # a fitted mass further than this factor from its cell's water takes the natural mass
+_NO_GRADIENT = np.zeros((1, 2, 2))   # placeholder velocity gradients when the viscosity is not reconstructed
+
+
+def solve_near(matrix, rhs, guess):
+    """x with matrix @ x = rhs, x close to `guess` (both positive): sparse LU for small systems; above
+    DIRECT_LIMIT unknowns BiCGSTAB on x / guess from 1 (20 s -> 3 s at 1e5 particles), LU if it stalls."""
+    if len(rhs) > DIRECT_LIMIT:
+        scaled = (matrix @ diags(guess)).tocsr()
+        ratio, info = bicgstab(scaled, rhs, x0=np.ones(len(rhs)), rtol=1e-13, atol=0.0, maxiter=5000)
+        if info == 0:
+            return ratio * guess
+    return np.atleast_1d(spsolve(matrix.tocsc(), rhs))
 
 
 @dataclass
@@ -74,6 +88,14 @@ class SPHSolver(Method):
         self.correction = _CORRECTIONS[params.correction]
         # first-moment correction of the difference terms; on a flat bed the conservative form has none
         self.moment_fix = params.moment_correction and (momentum == "balanced" or not getattr(bed, "is_constant", False))
+        self.reconstruct = params.reconstruction in ("muscl", "muscl_bj")
+        self.limit_gradient = params.reconstruction == "muscl_bj"
+        self.dry_cells = None   # (positions, areas, bed) of the seeding's dry cells, for the mass fit
+        self.initial_surface = None   # the case's initial free surface as a function of position
+        self.fit_exact = None   # after a mass fit: the particles whose summed depth is their initial depth
+        # the lattice's typical kernel sum over its cell depth (1.0017 in 1D, 1.0042 in 2D with the
+        # defaults); fitted masses hold the cells' water divided by it (1.0 with area masses)
+        self.lattice_sum = 1.0
         self.n_ghosts = 0
         self._last_work = None   # (positions, neighbourhood) of the last evaluation, reused by the samplers
         self.list_rebuilds = 0
@@ -81,7 +103,11 @@ class SPHSolver(Method):
 
     # ------------------------------------------------------------------ set-up
     def seed(self, case):
-        return seed(case)
+        seeded = seed(case, self.params)
+        self.spacing = seeded.spacing
+        self.dry_cells = seeded.dry_cells
+        self.initial_surface = initial_surface(case)
+        return seeded.state
 
     def initialise(self, state) -> None:
         """Smoothing lengths from the seeding spacing, depth by summation, optional mass fitting.
@@ -95,13 +121,20 @@ class SPHSolver(Method):
             self.buffers = ParticleBuffers(self.domain, self.spacing, layers, self.g)
             self.buffers.seed(state, self.bed_field, state.time)
         seeded_depth = state.depth.copy()
-        state.declare("smoothing_length", np.full(state.n, self.params.smoothing * self.spacing))
+        smoothing_length = np.full(state.n, self.params.smoothing * self.spacing)
+        if self.variable:   # start Newton from each cell's own size (graded cells differ)
+            smoothing_length = self.params.smoothing * (state.volume / state.depth) ** (1.0 / self.dim)
+        state.declare("smoothing_length", smoothing_length)
         state.declare("nominal", state.volume.copy())   # the volume l follows (the masses may be fitted)
         state.bed[:] = self.bed_field(state.position)
+        self.lattice_sum = 1.0
         if self.params.initial_mass == "fit":
-            self._fit_masses(state)
+            self.lattice_sum = self._fit_masses(state, seeded_depth)
+            if self.buffers is not None:   # new particles carry a lattice cell's water without the bias
+                self.buffers.volume_scale = 1.0 / self.lattice_sum
         self.update_depth(state)
-        if self.buffers is not None:
+        if self.params.initial_mass != "fit" and self.buffers is not None:
+            # plain volumes: the buffers' depths follow the lattice's sum
             self.buffers.depth_scale = self._lattice_depth_ratio(state, seeded_depth)
             self.update_depth(state)
 
@@ -121,33 +154,114 @@ class SPHSolver(Method):
             return 1.0
         return float(np.median(state.depth[far] / seeded_depth[far]))
 
-    def _fit_masses(self, state) -> None:
-        """Choose the masses so the summed depth equals the seeded depth at every particle.
+    def _fit_masses(self, state, seeded) -> float:
+        """Choose the masses so the summed depth is the initial depth: no lattice bias on any layout.
 
-        The seeded depth is volume / area; where it varies quickly (a lake over a bed
-        with kinks) the kernel sum of the seeded volumes would smooth it, and a lake
-        would start out of balance. The masses solve the sparse linear system
-        sum_j m_j W(x_i - x_j, l_i) = h_i with the seeding's smoothing lengths, which
-        stay consistent because l follows the nominal (seeded) volumes, not the fitted
-        masses. Should the solve give a non-positive mass, multiplicative corrections
-        (which keep masses positive, but converge slowly) are used instead.
+        A lattice's kernel sum is not its cell depth (Wendland, l = 1.6 dx: 1.0017 h in 1D, 1.0042 h
+        in 2D; more on clipped, merged or polar cells), so plain cell volumes start every run off by
+        that much. The masses solve sum_j m_j W(x_i - x_j, l_i) = h0_i with l_i = smoothing
+        (nominal_i / h0_i)^(1/dim), the l the run's Newton iteration then finds again (l follows
+        the nominal volumes, not the fitted masses). No positive masses match a jump of the free
+        surface or a cliff of water over dry land, so the particles whose support spans one, and
+        the buffer particles, take the natural mass (cell water / the lattice's typical kernel sum)
+        and the rest is solved with them fixed. Where that asks for a mass outside FIT_RANGE of
+        its cell's water (a shoreline), multiplicative corrections kept within that range approach
+        the fit instead. `self.fit_exact` marks the particles whose summed depth is h0 to 1e-12.
+        Returns the typical kernel sum.
         """
-        target = state.depth.copy()
-        state.arrays["smoothing_length"][:] = self.params.smoothing * (state.arrays["nominal"] / target) ** (1.0 / self.dim)
+        nominal = state.arrays["nominal"]
+        area = nominal / seeded
+        matrix = self._kernel_matrix(state, seeded)
+        lattice_sum = matrix @ area
+        fixed = ~state.fluid | self._across_jumps(state, matrix)
+        if self.dry_cells is not None:
+            dry_weights, drop = self._dry_cell_sums(state, seeded + state.bed)
+            lattice_sum += dry_weights
+            fixed |= drop > 1e-9 * seeded
+        # one typical sum, not each particle's: where cell sizes change (graded cells) a particle's
+        # own sum says little about its water, and dividing by it made the masses jump again
+        typical = float(np.median(lattice_sum[state.fluid]))
+        natural = nominal / typical
+        masses = natural.copy()
+        free = ~fixed
+        if np.any(free):
+            sub = matrix[free]
+            rhs = seeded[free] - sub[:, fixed] @ natural[fixed]
+            masses[free] = solve_near(sub[:, free], rhs, natural[free])
+            bad = free & ~(np.isfinite(masses) & (masses > natural / FIT_RANGE) & (masses < FIT_RANGE * natural))
+            if np.any(bad):   # no positive solution (a shoreline): approach it by positive corrections
+                start = np.where(np.isfinite(masses[free]), masses[free], natural[free])
+                masses[free] = np.clip(start, natural[free] / FIT_RANGE, FIT_RANGE * natural[free])
+                low, high = natural[free] / FIT_RANGE, FIT_RANGE * natural[free]
+                for _ in range(5000):
+                    ratio = seeded[free] / (sub @ masses)
+                    # kept within FIT_RANGE: a shoreline particle's mass would otherwise tend to 0
+                    masses[free] = np.clip(masses[free] * ratio, low, high)
+                    if np.max(np.abs(ratio - 1.0)) < 1e-13:
+                        break
+                fixed |= free & ~(np.abs(matrix @ masses / seeded - 1.0) < 1e-12)
+        self.fit_exact = ~fixed
+        state.volume[:] = masses
+        return typical
+
+    def _across_jumps(self, state, matrix) -> np.ndarray:
+        """The particles with a neighbour (within the support) across a discontinuity of the initial
+        free surface, found by sampling the case's field between them."""
+        out = np.zeros(state.n, dtype=bool)
+        surface_at = self.initial_surface
+        if surface_at is None:
+            return out
+        coo = matrix.tocoo()
+        i, j = coo.row, coo.col
+        eta = surface_at(state.position)
+        step = np.abs(eta[i] - eta[j])
+        depth = np.maximum(np.abs(state.depth[i]), np.abs(state.depth[j]))
+        pick = step > 1e-2 * depth   # smaller jumps (and kinks) are fitted exactly: mild oscillations
+        i, j, step = i[pick], j[pick], step[pick]
+        if len(i) == 0:
+            return out
+        # zoom four times (9 samples each) into the stretch of i-j where the surface changes most: a
+        # jump keeps its whole change in 1/6561 of the segment, a slope or kink does not
+        a, b = state.position[i], state.position[j]
+        t = np.linspace(0.0, 1.0, 9)
+        rows = np.arange(len(i))
+        for _ in range(4):
+            points = a[:, None, :] * (1.0 - t)[None, :, None] + b[:, None, :] * t[None, :, None]
+            along = surface_at(points.reshape(-1, 2)).reshape(len(i), len(t))
+            k = np.argmax(np.abs(np.diff(along, axis=1)), axis=1)
+            a, b = points[rows, k], points[rows, k + 1]
+        jump = np.abs(surface_at(b) - surface_at(a)) > 0.5 * step
+        out[i[jump]] = True
+        out[j[jump]] = True
+        return out
+
+    def _dry_cell_sums(self, state, surface):
+        """Sums over the seeding's dry cells at each particle (pairs.dry_cell_sums): their kernel weight,
+        and how far the particle's free surface stands above the lowest of their beds."""
+        cell_pos, cell_area, cell_bed = self.dry_cells
+        smoothing_length = state.arrays["smoothing_length"]
+        radius = self.support * smoothing_length
+        grid = build_grid(cell_pos, self.support * float(np.median(smoothing_length)), self.dim)
+        order = grid.order
+        sorted_pos = np.ascontiguousarray(cell_pos[order])
+        points = np.ascontiguousarray(state.position)
+        offsets, nbr = neighbour_list(points, radius, np.ones(state.n, dtype=np.bool_), sorted_pos,
+                                      np.zeros(len(order)), grid.cell_start, grid.ncx, grid.ncy, grid.xmin,
+                                      grid.ymin, grid.cell_size)
+        weights, drop = np.empty(state.n), np.empty(state.n)
+        pairs.dry_cell_sums(points, smoothing_length, surface, sorted_pos, cell_area[order], cell_bed[order],
+                            offsets, nbr, *self._kernel_args(), weights, drop)
+        return weights, drop
+
+    def _kernel_matrix(self, state, depth):
+        """The summation operator h = M m (ghosts folded onto their sources) at l = smoothing (nominal / depth)^(1/dim)."""
+        if self.variable:
+            state.arrays["smoothing_length"][:] = self.params.smoothing * (
+                state.arrays["nominal"] / depth) ** (1.0 / self.dim)
         work = self._neighbourhood(state, state.velocity)
         rows, cols, vals = pairs.kernel_matrix(work.pos, work.smoothing, work.source, work.is_real,
                                                work.offsets, work.nbr, *self._kernel_args())
-        matrix = csr_matrix((vals, (rows, cols)), shape=(state.n, state.n))
-        masses = spsolve(matrix.tocsc(), target)
-        if np.all(np.isfinite(masses)) and np.all(masses > 0):
-            state.volume[:] = masses
-            return
-        for _ in range(500):
-            self.update_depth(state)
-            ratio = target / state.depth
-            state.volume *= ratio
-            if np.max(np.abs(ratio - 1.0)) < 1e-13:
-                break
+        return csr_matrix((vals, (rows, cols)), shape=(state.n, state.n))
 
     # ------------------------------------------------------------------ neighbourhoods
     def _kernel_args(self):
@@ -251,17 +365,42 @@ class SPHSolver(Method):
         grad_corr = np.zeros((n_all, 2))
         if self.correction != pairs.NO_CORRECTION:
             corr, grad_corr = self._shepard(state, work)
+        vel_grad = self._velocity_gradient(state, work) if self.reconstruct else _NO_GRADIENT
         acc = np.zeros((n_all, 2))
         pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
                             corr, grad_corr, work.is_real, work.offsets, work.nbr, *self._kernel_args(),
                             self.g, self.form, self.viscosity, self.params.alpha, self.params.beta,
-                            self.params.eps, self.correction, self.moment_fix, acc)
+                            self.params.eps, self.correction, self.moment_fix, self.reconstruct, vel_grad, acc)
         out = np.empty((state.n, 2))
         out[work.source[work.is_real]] = acc[work.is_real]
         if self.dim == 1:
             out[:, 1] = 0.0
         if self.buffers is not None:
             out[~state.fluid] = 0.0   # buffer particles move with the boundary state
+        return out
+
+    def _velocity_gradient(self, state, work: _Work) -> np.ndarray:
+        """(n_all, 2, 2) velocity gradients in sorted order; a ghost takes its source's, mirrored (R G R)."""
+        n_all = len(work.source)
+        grad = np.zeros((n_all, 2, 2))
+        pairs.velocity_gradient(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.is_real,
+                                work.offsets, work.nbr, *self._kernel_args(), self.limit_gradient, grad)
+        if self.n_ghosts == 0:
+            return grad
+        real = np.empty((state.n, 2, 2))
+        real[work.source[work.is_real]] = grad[work.is_real]
+        reflection = self._ghost_reflections(state)[work.order]
+        return np.ascontiguousarray(np.einsum("kab,kbc,kcd->kad", reflection, real[work.source], reflection))
+
+    def _ghost_reflections(self, state) -> np.ndarray:
+        """(n + ghosts, 2, 2): identity for the particles, each ghost's reflection (a unit vector's mirror)."""
+        out = np.empty((state.n + self.n_ghosts, 2, 2))
+        out[:state.n] = np.eye(2)
+        for axis in range(2):
+            unit = np.zeros((state.n, 2))
+            unit[:, axis] = 1.0
+            _, mirrored, _ = self._with_ghosts(state, unit, self._reach)
+            out[state.n:, :, axis] = mirrored[state.n:]
         return out
 
     def _shepard(self, state, work: _Work):
@@ -310,9 +449,9 @@ class SPHSolver(Method):
         if added is None:
             return False
         new = slice(state.n - added, None)
-        state.arrays["nominal"][new] = state.volume[new]
+        state.arrays["nominal"][new] = state.volume[new] * self.lattice_sum   # the cell's water (fitted masses)
         state.arrays["smoothing_length"][new] = self.params.smoothing * (
-            state.volume[new] / state.depth[new]) ** (1.0 / self.dim)
+            state.arrays["nominal"][new] / state.depth[new]) ** (1.0 / self.dim)
         return True
 
     def open_flow(self) -> dict | None:
@@ -365,6 +504,7 @@ class SPHSolver(Method):
                 f"(alpha {p.alpha:g}), correction {p.correction}, momentum {self.momentum}")
 
     def diagnostics(self) -> dict:
-        return {"momentum_form": self.momentum, "ghost_particles": int(self.n_ghosts),
+        return {"momentum_form": self.momentum, "lattice_sum": float(self.lattice_sum),
+                "ghost_particles": int(self.n_ghosts),
                 "neighbour_list_rebuilds": int(self.list_rebuilds),
                 "wall_reflections": int(self.wall_reflections)}
