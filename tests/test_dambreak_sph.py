@@ -2,16 +2,18 @@
 import numpy as np
 import pytest
 
-from conftest import run_in_memory
+from conftest import run_case, run_in_memory
 from shallowsim.analysis import observed_order, reference_errors
 
 
 def e1_1d(count, *extra):
-    case, prep, result = run_in_memory("dambreak_1d_sph", [f"particles.count={count}", "time.output_interval=30",
-                                                           *extra])
+    case, prep, result, initial_volume = run_case("dambreak_1d_sph", [f"particles.count={count}",
+                                                                     "time.output_interval=30", *extra])
     assert result.status == "completed", result.message
     errors = reference_errors(case, prep.method, prep.state)
-    assert prep.state.total_volume == pytest.approx(5500.0, rel=1e-12)
+    assert prep.state.total_volume == pytest.approx(initial_volume, rel=1e-12)
+    # fitted masses hold the cells' water over the lattice's kernel sum (the depths carry 5500 m^2)
+    assert prep.state.total_volume * prep.method.lattice_sum == pytest.approx(5500.0, rel=1e-4)
     return errors["E1_axis"]
 
 
@@ -40,7 +42,7 @@ def test_1d_source_scheme_is_reproduced():
 def test_2d_channel_axis_error_and_symmetry():
     case, prep, result = run_in_memory("dambreak_channel_sph", ["time.output_interval=30"])
     assert result.status == "completed", result.message
-    assert prep.state.n == 10080
+    assert abs(prep.state.n - 10080) <= 0.02 * 10080   # graded at the dam: rows per column round
     errors = reference_errors(case, prep.method, prep.state)
     assert errors["E1_axis"] <= 0.04                       # measured 0.015
     assert errors["cross_channel_deviation"] <= 0.02       # measured 0.003

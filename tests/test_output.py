@@ -492,8 +492,11 @@ def test_summary_json(run, vtus):
     assert data["wall_seconds"] > 0
     assert data["particle_steps_per_second"] == pytest.approx(
         data["particles"] * data["steps"] / data["wall_seconds"], rel=1e-9)
-    # dam break 10 m over 500 m and 1 m over 500 m, 75 m wide
-    assert data["initial_volume"] == pytest.approx(75 * (500 * 10 + 500 * 1), rel=1e-9)
+    # dam break 10 m over 500 m and 1 m over 500 m, 75 m wide; the fitted masses hold that water over
+    # the lattice's kernel sum (the depth field carries it all)
+    lattice_sum = data["diagnostics"]["lattice_sum"]
+    assert 1.0 < lattice_sum < 1.01
+    assert data["initial_volume"] * lattice_sum == pytest.approx(75 * (500 * 10 + 500 * 1), rel=1e-4)
     assert data["initial_volume"] == pytest.approx(float(np.sum(vtus[0].point_data["volume"])), rel=1e-12)
     assert data["final_volume"] == pytest.approx(float(np.sum(vtus[-1].point_data["volume"])), rel=1e-12)
     assert abs(data["volume_relative_change"]) <= 1e-12

@@ -143,6 +143,7 @@ def test_graded_seeding_keeps_the_plateau_and_converges():
     assert np.min(h) < 0.8 * h_m                                     # measured 3.0 m in 3.96 m
 
 
+@pytest.mark.slow
 def test_contact_and_e1_at_1000_particles():
     """The bundled case (1000 particles): plateau within 2 % (measured 0.4 %), E1 <= 0.0046 (the plain
     lattice's figure; measured 0.0018)."""
@@ -175,7 +176,7 @@ def test_velocity_gradient_is_exact_for_a_linear_field(dim):
     """G_i = S_i M_i^-1 reproduces a linear velocity field's gradient on a jittered layout (away from the
     walls, where the mirrored field is not linear)."""
     state, domain = _jittered(dim)
-    solver = SPHSolver(SPHParameters(reconstruction="muscl"), domain, fields.Constant(0.0), 9.81, 1.0)
+    solver = SPHSolver(SPHParameters(initial_mass="area", reconstruction="muscl"), domain, fields.Constant(0.0), 9.81, 1.0)
     solver.initialise(state)
     grad = np.array([[0.03, -0.02], [0.01, 0.04]]) if dim == 2 else np.array([[0.03, 0.0], [0.0, 0.0]])
     upper = 56.0 if dim == 1 else 10.0
@@ -198,7 +199,7 @@ def test_reconstructed_viscosity_leaves_linear_flow_alone_and_damps_a_step(visco
     far = Domain.interval(-1e4, 1e4)
     out = {}
     for recon in ("none", "muscl"):
-        params = SPHParameters(viscosity=viscosity, reconstruction=recon, momentum="conservative")
+        params = SPHParameters(initial_mass="area", viscosity=viscosity, reconstruction=recon, momentum="conservative")
         solver = SPHSolver(params, far, fields.Constant(0.0), 9.81, 1.0)
         s = ParticleState(1, state.position.copy(), np.zeros((state.n, 2)), state.volume.copy(), state.depth.copy(),
                           np.zeros(state.n), np.arange(state.n))

@@ -34,6 +34,8 @@ def jittered_state(dim, n_side=14, spacing=1.0, seed=3, bed=None, velocity=0.3, 
 
 
 def build(dim, params, bed=None, **kw):
+    """A solver on the jittered state with the plain cell volumes (fitted masses would make l uniform here)."""
+    params.initial_mass = "area"
     state, domain, bed = jittered_state(dim, bed=bed, **kw)
     solver = SPHSolver(params, domain, bed, 9.81, 1.0)
     solver.initialise(state)

@@ -44,7 +44,8 @@ def test_sweep_writes_one_row_per_run_with_errors_decreasing(local_sweep):
     rows = _read_csv(out / "sweep.csv")
     assert [float(r["particles.spacing"]) for r in rows] == SPACINGS
     assert all(r["status"] == "completed" for r in rows)
-    assert [int(r["particles"]) for r in rows] == [125, 250, 500]
+    # the lattice's 125, 250, 500 cells, and the deep side refined at the dam (sph.seeding: graded)
+    assert all(n <= int(r["particles"]) <= 1.15 * n for n, r in zip([125, 250, 500], rows))
     for norm in ("L1", "L2", "E1"):
         values = [float(r[norm]) for r in rows]
         assert all(math.isfinite(v) and v > 0 for v in values)

@@ -28,10 +28,10 @@ class SPHParameters:
                                              "Barth-Jespersen limited) gradients leave")
     eps: float = option_number(0.01, exclusive_minimum=0, maximum=1.0, help="regularisation of 1/r, relative to l")
     momentum: str = option_choice("auto", ("auto", "conservative", "balanced", "source"))
-    initial_mass: str = option_choice("area", ("area", "fit"),
+    initial_mass: str = option_choice("fit", ("fit", "area"),
                                       help="fit: masses solve sum_j m_j W_ij = h0_i (no lattice bias); "
                                            "area: cell depth x cell area")
-    seeding: str = option_choice("lattice", ("lattice", "graded"),
+    seeding: str = option_choice("graded", ("graded", "lattice"),
                                  help="graded: cells refined on the deep side of free-surface jumps so "
                                       "equal masses meet")
     grading_length: float = option_number(0.05, exclusive_minimum=0, maximum=1.0,

@@ -31,6 +31,7 @@ _CORRECTIONS = {"none": pairs.NO_CORRECTION, "partial": pairs.PARTIAL, "full": p
 _GROWTH = 1.2   # variable l may grow by this factor within one evaluation before the list is rebuilt
 DIRECT_LIMIT = 20000   # mass fit: sparse LU up to this many unknowns, an iterative solve above
 FIT_RANGE = 10.0   # a fitted mass further than this factor from its cell's water takes the natural mass
+SHORE_FLOOR = 1e-6   # smallest fitted mass over the natural one (0 after underflow on thacker_planar hex)
 _NO_GRADIENT = np.zeros((1, 2, 2))   # placeholder velocity gradients when the viscosity is not reconstructed
 
 
@@ -165,8 +166,9 @@ class SPHSolver(Method):
         surface or a cliff of water over dry land, so the particles whose support spans one, and
         the buffer particles, take the natural mass (cell water / the lattice's typical kernel sum)
         and the rest is solved with them fixed. Where that asks for a mass outside FIT_RANGE of
-        its cell's water (a shoreline), multiplicative corrections kept within that range approach
-        the fit instead. `self.fit_exact` marks the particles whose summed depth is h0 to 1e-12.
+        its cell's water (a shoreline), positive multiplicative corrections approach the fit
+        instead (a shoreline particle's mass tends to SHORE_FLOOR x natural). `self.fit_exact`
+        marks the particles whose summed depth is h0 to 1e-12.
         Returns the typical kernel sum.
         """
         nominal = state.arrays["nominal"]
@@ -192,10 +194,10 @@ class SPHSolver(Method):
             if np.any(bad):   # no positive solution (a shoreline): approach it by positive corrections
                 start = np.where(np.isfinite(masses[free]), masses[free], natural[free])
                 masses[free] = np.clip(start, natural[free] / FIT_RANGE, FIT_RANGE * natural[free])
-                low, high = natural[free] / FIT_RANGE, FIT_RANGE * natural[free]
+                low, high = SHORE_FLOOR * natural[free], FIT_RANGE * natural[free]
                 for _ in range(5000):
                     ratio = seeded[free] / (sub @ masses)
-                    # kept within FIT_RANGE: a shoreline particle's mass would otherwise tend to 0
+                    # a shoreline particle's mass tends to 0 (its deeper neighbours sum past its depth)
                     masses[free] = np.clip(masses[free] * ratio, low, high)
                     if np.max(np.abs(ratio - 1.0)) < 1e-13:
                         break
