@@ -217,3 +217,25 @@ def test_reconstructed_viscosity_leaves_linear_flow_alone_and_damps_a_step(visco
     ratio = out["muscl"][1][at_step] / out["none"][1][at_step]
     assert np.all((ratio > 0.5) & (ratio < 0.8))
     assert np.max(np.abs(out["none"][1][at_step])) > 1e-2
+
+
+# --------------------------------------------------------------------------- 4. the channel dam break
+MUSCL_RECIPE = ("sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.5", "sph.kernel=cubic_spline")
+
+
+def _channel(count, *overrides):
+    case, prep, result, initial_volume = run_case("dambreak_channel", [
+        "initial.depth.ramp=0", f"particles.count={count}", "time.output_interval=30", *overrides], method="sph")
+    assert result.status == "completed", result.message
+    assert prep.state.total_volume == pytest.approx(initial_volume, rel=1e-12)
+    return reference_errors(case, prep.method, prep.state)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("extra, e1_max", [(ACCURATE, 0.032), (ACCURATE + MUSCL_RECIPE, 0.024)])
+def test_channel_dam_break_at_10k_particles(extra, e1_max):
+    """Channel 1 m / 0.25 m against Stoker at 10k particles: fit + graded measured E1 0.0288 (plain
+    lattice 0.0398), with the MUSCL recipe 0.0207; no new wiggles (TV_axis within 1.1 x exact)."""
+    errors = _channel(10000, *extra)
+    assert errors["E1_axis"] <= e1_max
+    assert errors["TV_axis"] <= 1.1 * errors["TV_reference"]
