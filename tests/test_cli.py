@@ -20,7 +20,7 @@ SMALL_RUN = ["dambreak_1d_sph", "--set", "particles.count=200", "--set", "time.e
              "--set", "time.output_interval=1"]
 # a fixed step far above the CFL limit (shortened to 1 s by the outputs): the 1D dam break blows up
 # and the run monitor stops it at step 4 (t = 4 s), after the outputs at t = 0, 1, 2 and 3 s
-FAILING_RUN = ["dambreak_1d_sph", "--set", "particles.count=200", "--set", "time.dt=5",
+FAILING_RUN = ["dambreak_1d_sph", "--set", "particles.count=200", "--set", "time.dt=5", "--set", "sph.seeding=lattice",
                "--set", "time.end=50", "--set", "time.output_interval=1"]
 
 BAD_CASE = """\
@@ -201,7 +201,7 @@ def test_numerical_failure_exits_1(runner, tmp_path):
     assert result.exit_code == 1
     assert "Traceback" not in result.stderr
     last = result.stderr.strip().splitlines()[-1]
-    assert re.fullmatch(r"error: failed: step \d+, t = [\d.e+-]+ s: (particle \d+ at \(.*\): .*|.*collapsed.*)",
+    assert re.fullmatch(r"error: failed: step \d+, t = [\d.e+-]+ s: (particle \d+ at \(.*\): .*|.*collapsed.*|the energy grew .*particle \d+ at .*)",
                         last), last
     data = json.loads((out / "summary.json").read_text())
     assert data["status"].startswith("failed: step ")

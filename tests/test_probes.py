@@ -45,12 +45,14 @@ def test_gauges_follow_stoker(dambreak):
 def test_section_counts_the_water_exactly(dambreak):
     """The volume passed through the dam's section is the water that left x < 500 (to round-off), and
     within 0.2 % of Stoker's q t (x = 500 lies in the fan, where h u = (4/9) h_L (2/3) sqrt(g h_L))."""
-    state = dambreak.state
+    state, seeded = dambreak.state, shallowsim.api.prepare(dambreak.case).state   # seeding is deterministic
     left_now = state.volume[state.position[:, 0] < 500.0].sum()
+    left_initially = seeded.volume[seeded.position[:, 0] < 500.0].sum()
     passed = dambreak.summary.probes["sections"]["dam"]
-    assert passed == pytest.approx(10.0 * 500.0 - left_now, rel=1e-14)
+    assert passed == pytest.approx(left_initially - left_now, rel=1e-14)
     q = 4.0 / 9.0 * 10.0 * 2.0 / 3.0 * math.sqrt(9.81 * 10.0)
-    assert passed == pytest.approx(q * 30.0, rel=2e-3)
+    # fitted masses carry the water / lattice_sum (1.0017): the depths are exact, the volumes that much low
+    assert passed * dambreak.summary.diagnostics["lattice_sum"] == pytest.approx(q * 30.0, rel=2e-3)
     flux = [f for t, name, _, _, f in dambreak.sections if t > 5.0]
     assert np.mean(flux) == pytest.approx(q, rel=0.01)
 

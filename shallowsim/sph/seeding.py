@@ -106,6 +106,16 @@ def fields_along(case, direction):
     return depth_along, surface_along
 
 
-def initial_surface(case):
-    """The case's initial free surface as a function of position (the mass fit finds its jumps)."""
-    return lambda points: case.initial.depth_at(points, case.bed) + case.bed(points)
+class InitialSurface:
+    """The case's initial free surface as a function of position (the mass fit finds its jumps); a class,
+    not a closure, so that a checkpoint can keep it."""
+
+    def __init__(self, initial, bed):
+        self.initial, self.bed = initial, bed
+
+    def __call__(self, points):
+        return self.initial.depth_at(points, self.bed) + self.bed(points)
+
+
+def initial_surface(case) -> InitialSurface:
+    return InitialSurface(case.initial, case.bed)
