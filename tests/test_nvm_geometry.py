@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
 from shallowsim import simulation
 from shallowsim.case import parse_case
@@ -575,11 +575,194 @@ def test_flip_repair_gives_the_delaunay_triangulation(name):
                      geo.voronoi_cells(tri, m.packed, m.spacing)))
 
 
+def assert_same_as_qhull(tri, domain, convex):
+    """Qhull's Delaunay triangulation of the same nodes, up to the diagonals of cocircular quadrilaterals."""
+    fresh = geo.triangulate(tri.points, domain, convex)
+    ours, theirs = edge_set(tri.simplices), edge_set(fresh.simplices)
+    if ours == theirs:
+        return
+    # a differing edge is a tie: the four nodes of its quadrilateral lie on one circle
+    pts = tri.points
+    for simp, nbr in ((tri.simplices, tri.neighbors), (fresh.simplices, fresh.neighbors)):
+        for t, k in zip(*np.nonzero(nbr >= 0)):
+            b, c = simp[t, (k + 1) % 3], simp[t, (k + 2) % 3]
+            if (min(b, c), max(b, c)) in ours & theirs:
+                continue
+            d = simp[nbr[t, k]].sum() - b - c
+            centre, r2 = geo._circumcircles(pts, simp[t:t + 1])
+            assert abs(np.sum((pts[d] - centre[0]) ** 2) - r2[0]) <= 1e-9 * r2[0], (b, c)
+
+
+def empty_circumcircles(tri, rtol=1e-9):
+    """No node strictly inside any triangle's circumcircle (the Delaunay property, checked globally)."""
+    tree = cKDTree(tri.points)
+    for t, (centre, r2) in enumerate(zip(tri.circumcentre, tri.radius2)):
+        inside = set(tree.query_ball_point(centre, np.sqrt(r2) * (1 - rtol))) - set(tri.simplices[t].tolist())
+        assert not inside, (t, inside)
+
+
+def moved_far(m: Mesh, amplitude, seed):
+    """Every node moved by up to `amplitude` spacings: interior nodes anywhere inside the domain, wall nodes
+    along their wall (far enough to pass their neighbours), corners fixed. Many triangles invert."""
+    rng = np.random.default_rng(seed)
+    pts = m.points.copy()
+    _, edge, corner = seeding.boundary_nodes(m.domain, m.spacing)
+    v = m.domain.vertices
+    for i in np.nonzero(~corner)[0]:
+        a, b = v[edge[i]], v[(edge[i] + 1) % len(v)]
+        e2 = np.sum((b - a) ** 2)
+        t = (pts[i] - a) @ (b - a) / e2 + rng.uniform(-amplitude, amplitude) * m.spacing / np.sqrt(e2)
+        pts[i] = a + np.clip(t, 1e-3, 1 - 1e-3) * (b - a)
+    inner = pts[m.n_boundary:]
+    step = amplitude * m.spacing * rng.uniform(-1, 1, inner.shape)
+    for _ in range(40):     # halve the moves that leave the domain (or land on a wall)
+        out = ~points_in_polygon(np.ascontiguousarray(inner + step), v) | \
+            (m.domain.edge_distance(inner + step) < 1e-3 * m.spacing)
+        if not out.any():
+            break
+        step[out] *= 0.5
+    step[out] = 0.0
+    pts[m.n_boundary:] = inner + step
+    return np.ascontiguousarray(pts)
+
+
+KINETIC_MESHES = ["hex", "random", "square", "square_jitter", "trapezoid", "tilted", "collinear_rows", "l_shape",
+                  "contraction"]
+
+
+@pytest.mark.parametrize("name", KINETIC_MESHES)
+def test_kinetic_repair_through_inverted_triangles(name):
+    """Nodes moving up to 1.5 spacings in one step (hundreds of triangles would invert, wall nodes pass each
+    other): the repair keeps the triangulation valid on the way and ends at Qhull's Delaunay triangulation
+    (up to cocircular ties) without rebuilding it, also across the re-entrant corners of non-convex domains."""
+    m = mesh(name)
+    inverted = 0
+    for seed, amplitude in ((1, 0.3), (2, 0.8), (3, 1.5), (4, 1.5)):
+        pts = moved_far(m, amplitude, seed)
+        inverted += int(np.sum(triangle_areas(pts, m.tri.hull_simplices) <= 0))
+        new, rebuilt = geo.update(m.tri, pts, m.domain, m.convex)
+        assert not rebuilt
+        assert_same_as_qhull(new, m.domain, m.convex)
+        # the whole triangulation of the hull: valid, covering it, Delaunay
+        whole = geo._restricted(new.points, new.hull_simplices, new.hull_neighbors, m.domain, True)
+        area = triangle_areas(whole.points, whole.simplices)
+        assert np.all(area > 0)
+        assert abs(area.sum() - ConvexHull(pts).volume) <= 1e-12 * m.domain.area
+        empty_circumcircles(whole)
+        if m.convex:   # (restricted to a non-convex domain, nodes this close to walls can leave gaps, as Qhull's)
+            assert_valid_triangulation(new, m.domain)
+    assert inverted > 50
+
+
+def test_kinetic_repair_over_a_run_of_steps():
+    """Repaired step after step from its own previous result (never from Qhull's), the triangulation
+    stays Qhull's Delaunay triangulation."""
+    m = mesh("random")
+    tri = m.tri
+    for seed in range(12):
+        pts = moved_far(Mesh(m.domain, m.spacing, tri.points, m.n_boundary, m.pieces, m.packed, m.convex, tri,
+                             m.cells), 0.6, 10 + seed)
+        tri, rebuilt = geo.update(tri, pts, m.domain, m.convex)
+        assert not rebuilt
+        assert_valid_triangulation(tri, m.domain)
+        assert_same_as_qhull(tri, m.domain, m.convex)
+
+
+def scipy_edges_up_to_ties(points, ours_simp, ours_nbr):
+    """Compare our triangulation with scipy.spatial.Delaunay of the same points (its default options; its
+    flat slivers along straight walls dropped): every edge in one only must be the diagonal of a
+    cocircular quadrilateral, a tie either choice satisfies. Returns how many edges differ."""
+    ref = Delaunay(points)
+    keep = np.abs(triangle_areas(points, ref.simplices)) > 1e-12 * np.ptp(points, axis=0).max() ** 2
+    ours, theirs = edge_set(ours_simp), edge_set(ref.simplices[keep])
+    differing = ours ^ theirs
+    for simp, nbr, only in ((ours_simp, ours_nbr, ours - theirs), (ref.simplices, ref.neighbors, theirs - ours)):
+        for t, k in zip(*np.nonzero(nbr >= 0)):
+            b, c = simp[t, (k + 1) % 3], simp[t, (k + 2) % 3]
+            if (min(b, c), max(b, c)) not in only:
+                continue
+            d = simp[nbr[t, k]].sum() - b - c
+            a = simp[t, k]
+            centre, r2 = circumcircle(points[a], points[b], points[c])
+            assert abs(np.sum((points[d] - centre) ** 2) - r2) <= 1e-8 * r2, (b, c)
+    return len(differing)
+
+
+def circumcircle(a, b, c):
+    bx, by, cx, cy = b[0] - a[0], b[1] - a[1], c[0] - a[0], c[1] - a[1]
+    d = 2.0 * (bx * cy - by * cx)
+    ux = (cy * (bx * bx + by * by) - by * (cx * cx + cy * cy)) / d
+    uy = (bx * (cx * cx + cy * cy) - cx * (bx * bx + by * by)) / d
+    return a + np.array([ux, uy]), ux * ux + uy * uy
+
+
+@pytest.mark.parametrize("name", ["random", "hex", "square_jitter", "trapezoid"])
+def test_repair_after_random_motions_equals_scipy_delaunay(name):
+    """Step after step of random motions (up to a spacing, repaired from the previous repair, never from
+    Qhull): the triangulation has scipy.spatial.Delaunay's edges, up to cocircular ties, and no rebuild."""
+    m = mesh(name)
+    assert m.convex
+    tri = m.tri
+    ties = 0
+    for seed in range(8):
+        pts = moved_far(Mesh(m.domain, m.spacing, tri.points, m.n_boundary, m.pieces, m.packed, m.convex, tri,
+                             m.cells), 0.2 + 0.1 * seed, 100 + seed)
+        tri, rebuilt = geo.update(tri, pts, m.domain, m.convex)
+        assert not rebuilt
+        assert np.array_equal(tri.points, pts)
+        ties += scipy_edges_up_to_ties(pts, tri.simplices, tri.neighbors)
+    assert ties <= 0.02 * 8 * len(edge_set(tri.simplices))
+
+
+def test_a_node_crossing_the_hull_falls_back_to_qhull():
+    """A node leaving the nodes' convex hull (possible where the nodes do not reach the walls: a wet edge)
+    is no flip: Qhull rebuilds."""
+    m = mesh("hex")
+    pts = m.points.copy()
+    interior = np.arange(m.n_boundary, m.tri.n)
+    i = interior[np.argmin(pts[interior, 1])]            # the interior node nearest the wall y = 0
+    pts[i, 1] = -0.5 * m.spacing
+    new, rebuilt = geo.update(m.tri, np.ascontiguousarray(pts), m.domain, m.convex)
+    assert rebuilt
+    assert edge_set(new.simplices) == edge_set(geo.triangulate(pts, m.domain, m.convex).simplices)
+
+
+@pytest.mark.parametrize("name", ["random", "hex", "square", "collinear_rows", "contraction", "l_shape"])
+def test_nodes_dropped_and_added_without_qhull(name):
+    """Open edges drop nodes and add rows, adaptivity merges and splits: the triangulation is changed in place
+    (a dropped node's hole re-triangulated, on the hull too; a new node joined to the hull edges it sees,
+    splitting the triangle it falls in, or the two beside an edge it lies on) and equals Qhull's."""
+    m = mesh(name)
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        keep = np.ones(m.tri.n, dtype=bool)
+        keep[rng.choice(m.n_boundary, 3, replace=False)] = False            # wall nodes (on the hull too)
+        keep[rng.choice(np.arange(m.n_boundary, m.tri.n), 3, replace=False)] = False
+        lo, hi = m.points.min(axis=0), m.points.max(axis=0)
+        simp = m.tri.hull_simplices
+        t, k = rng.integers(len(simp), size=2), rng.integers(3, size=2)
+        on_edges = 0.5 * (m.points[simp[t, (k + 1) % 3]] + m.points[simp[t, (k + 2) % 3]])
+        ends = np.concatenate([simp[t, (k + 1) % 3], simp[t, (k + 2) % 3]])
+        keep[ends] = True                                                   # (the edges' ends stay)
+        added = np.concatenate([lo + rng.uniform(-0.3, 1.3, (3, 2)) * (hi - lo),   # mostly outside the hull
+                                lo + rng.uniform(0.1, 0.9, (3, 2)) * (hi - lo), on_edges])
+        new, rebuilt = geo.change_nodes(m.tri, keep, added, m.domain, m.convex)
+        assert not rebuilt
+        pts = np.concatenate([m.points[keep], added])
+        assert np.array_equal(new.points, pts)
+        assert_same_as_qhull(new, m.domain, m.convex)
+        whole = geo._restricted(new.points, new.hull_simplices, new.hull_neighbors, m.domain, True)
+        area = triangle_areas(whole.points, whole.simplices)
+        assert np.all(area > 0)
+        assert abs(area.sum() - ConvexHull(pts).volume) <= 1e-12 * ConvexHull(pts).volume
+        empty_circumcircles(whole)
+
+
 @pytest.mark.parametrize("name", ["hex", "random", "contraction"])
-def test_inverted_triangle_falls_back_to_qhull(name):
+def test_inverted_triangle_is_flipped_away(name):
+    """A node pushed across the opposite edge of one of its triangles: repaired by flips, no Qhull."""
     m = mesh(name)
     pts = m.points.copy()
-    # an interior node pushed across the opposite edge of one of its triangles
     centre = 0.5 * np.sum(m.domain.bounds, axis=0)
     interior = np.arange(m.n_boundary, m.tri.n)
     i = interior[np.argmin(np.linalg.norm(pts[interior] - centre, axis=1))]
@@ -591,8 +774,9 @@ def test_inverted_triangle_falls_back_to_qhull(name):
     assert points_in_polygon(pts[i:i + 1], m.domain.vertices)[0]
     assert triangle_areas(pts, m.tri.simplices[t:t + 1])[0] < 0
     new, rebuilt = geo.update(m.tri, np.ascontiguousarray(pts), m.domain, m.convex)
-    assert rebuilt
+    assert not rebuilt
     assert_valid_triangulation(new, m.domain)
+    assert_same_as_qhull(new, m.domain, m.convex)
     check_cells(Mesh(m.domain, m.spacing, pts, m.n_boundary, m.pieces, m.packed, m.convex, new,
                      geo.voronoi_cells(new, m.packed, m.spacing)))
 

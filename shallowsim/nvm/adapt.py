@@ -19,9 +19,10 @@ from .walls import INTERIOR_NODE
 def merge_and_split(state, tri, start_triangles, mode: int, merge_ratio: float, split_ratio: float, bed):
     """Change the nodes in `state` (take and append keep every per-node array in step).
 
-    Returns None when no node adapts, else (renumber, volume, merges, splits): the new index of
-    every old node's water (its own, or the node it merged into), the water gathered by each new
-    node before the remap (0 for the inserted ones), and how many nodes merged and split.
+    Returns None when no node adapts, else (keep, renumber, volume, merges, splits): the old nodes
+    kept (the new ones follow them), the new index of every old node's water (its own, or the node
+    it merged into), the water gathered by each new node before the remap (0 for the inserted
+    ones), and how many nodes merged and split.
     """
     reference = state.arrays["reference_spacing"]
     ratio, nearest, farthest = distance_ratio(state.position, tri.nbr_offsets, tri.nbrs, reference)
@@ -63,7 +64,7 @@ def merge_and_split(state, tri, start_triangles, mode: int, merge_ratio: float, 
     state.append(new_pos, new_vel, np.zeros(len(split)), np.zeros(len(split)), bed(new_pos),
                  next_id + np.arange(len(split)), np.full(len(split), FLUID), node_kind=INTERIOR_NODE,
                  frame_of=-1, corner_position=new_pos, reference_spacing=new_reference)
-    return renumber, volume, merges, len(split)
+    return keep, renumber, volume, merges, len(split)
 
 
 @njit(cache=True)

@@ -93,7 +93,7 @@ class NVMSolver(Method):
         self.mass: MassCells | None = None
         self.vertex_weights = None
         self.wet_edge = False       # dry land in the domain: the mass cells end at a wet edge
-        self.counts = {"remaps": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0}
+        self.counts = {"remaps": 0, "triangulations": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0}
         self._prev_position = None
 
     # ------------------------------------------------------------------ seeding
@@ -161,7 +161,9 @@ class NVMSolver(Method):
 
     # ------------------------------------------------------------------ geometry
     def _geometry(self, state) -> None:
-        """Delaunay (repaired by flips, rebuilt by Qhull when a triangle inverted) and the Voronoi cells."""
+        """Delaunay (repaired from the last one by the nodes' kinetic motion and flips, rebuilt by Qhull when
+        that fails) and the Voronoi cells."""
+        self.counts["triangulations"] += 1
         if self.tri is None or self.tri.n != state.n:
             self.tri = geo.triangulate(state.position, self.domain, self.convex)
             self.counts["qhull_rebuilds"] += 1
@@ -311,13 +313,14 @@ class NVMSolver(Method):
                                  self.params.split_ratio, self.bed_field)
         if change is None:
             return False
-        renumber, volume, merges, splits = change
+        keep, renumber, volume, merges, splits = change
         old_mass = self.mass
         old_mass.poly_owner = renumber[old_mass.poly_owner]   # the old cells, owned by the surviving nodes
         self.counts["merges"] += merges
         self.counts["splits"] += splits
         state.boundary[:] = self._boundary_codes(state)
-        self.tri = None
+        # the new nodes inserted, the merged ones dropped; the survivors then move to the midpoints
+        self._change_nodes(keep, state.position[np.count_nonzero(keep):])
         self._geometry(state)
         self.mass, state.volume[:] = remap.onto_voronoi(old_mass, volume, self.cells, self.domain.vertices,
                                                         self.spacing)
@@ -331,12 +334,18 @@ class NVMSolver(Method):
             return False
         self.mass, rebuilt = self.buffers.apply(change, state, self.mass, self.domain, self.bed_field)
         if rebuilt:
-            self.tri = None
+            self._change_nodes(change.keep, state.position[np.count_nonzero(change.keep):])
             self._geometry(state)
         self._update_depth(state)
         if rebuilt:
             self._prev_position = state.position.copy()
         return True
+
+    def _change_nodes(self, keep: np.ndarray, added: np.ndarray) -> None:
+        """The triangulation after the nodes outside the mask `keep` are dropped and `added` appended (in
+        place, at the nodes' positions of the last triangulation; Qhull when that fails)."""
+        self.tri, rebuilt = geo.change_nodes(self.tri, keep, added, self.domain, self.convex)
+        self.counts["qhull_rebuilds"] += int(rebuilt)
 
     def open_flow(self) -> dict | None:
         """Water through the open edges (summary.json), None without them."""
@@ -415,6 +424,8 @@ class NVMSolver(Method):
 
     def diagnostics(self) -> dict:
         out = {"momentum_form": self.momentum, "interpolation": self.params.interpolation, **self.counts}
+        if self.counts["triangulations"]:
+            out["qhull_rebuild_fraction"] = self.counts["qhull_rebuilds"] / self.counts["triangulations"]
         if self.wet_edge:
             out["wet_edge"] = True
         return out
