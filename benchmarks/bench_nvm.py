@@ -4,8 +4,8 @@
 
 Nodes: a hex lattice with nodes along the walls of a 25:1 channel holding a dam break
 (the `dambreak_channel` setting). One "NVM step" is what a time step costs: advect the
-mass cells, repair the Delaunay triangulation by flips (Qhull only if a triangle
-inverts), clip the Voronoi cells, interpolation weights, pressure and viscous forces.
+mass cells, repair the Delaunay triangulation (the nodes' motion followed event by event,
+then flips; Qhull only if that fails), clip the Voronoi cells, interpolation weights, pressure and viscous forces.
 The nodes are moved between steps by a realistic step (dt from the CFL, velocities of
 a developing dam break), so the flips have work to do. Each point runs in a fresh
 process so the peak memory is its own.

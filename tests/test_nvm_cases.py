@@ -93,6 +93,8 @@ def test_channel_dam_break_against_stoker():
     errors = reference_errors(case, prep.method, state)
     assert errors["E1_axis"] <= 0.05                       # measured 0.037
     assert errors["cross_channel_deviation"] <= 0.05       # measured 0.0034
+    counts = prep.method.counts                            # the kinetic repair keeps the triangulation:
+    assert counts["qhull_rebuilds"] <= max(1, 0.01 * counts["triangulations"])   # Qhull once, at the start
     assert _inside(case, state)
     _volume_checks(prep, volume)
 

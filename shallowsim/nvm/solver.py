@@ -4,8 +4,9 @@ Each evaluation:
 1. the mass cells' vertices move by the natural-neighbour interpolation of the
    nodes' displacement since the last evaluation (walls slide, corners stay);
    depth h_I = V_I / (area of I's mass cells);
-2. the Delaunay triangulation of the current nodes is repaired by edge flips (or
-   rebuilt), and their Voronoi cells clipped to the domain are built;
+2. the Delaunay triangulation of the current nodes is repaired from the last one
+   (geometry.update: the nodes' motion followed event by event, then edge flips;
+   Qhull only when that fails), and their Voronoi cells clipped to the domain are built;
 3. the accelerations, by one of two momentum forms:
 
    compatible (default): the pressure acts on the mass cells. Each mass cell J has
