@@ -41,19 +41,26 @@ CASES = {
 }
 
 
-def run_ours(case: dict, method: str, count: int, workdir: Path) -> dict:
-    out = workdir / f"{method}_{count}"
+# named variants of a method (--methods sph sph+muscl): the method and the settings they add
+VARIANTS = {"sph+muscl": ("sph", ["sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.5",
+                                  "sph.kernel=cubic_spline"]),
+            "sph+area": ("sph", ["sph.initial_mass=area", "sph.seeding=lattice"])}
+
+
+def run_ours(case: dict, code: str, count: int, workdir: Path) -> dict:
+    method, extra = VARIANTS.get(code, (code, []))
+    out = workdir / f"{code}_{count}"
     cmd = [str(Path(sys.executable).with_name("shallowsim")), "run", case["case"], "--method", method,
            "--threads", "1", "--quiet", "--out", str(out), "--set", f"particles.count={count}"]
-    for item in case["set"]:
+    for item in case["set"] + extra:
         cmd += ["--set", item]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     try:
         summary = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):
-        return {"code": method, "count": count, "status": f"failed: {proc.stderr.strip()[-200:]}"}
+        return {"code": code, "count": count, "status": f"failed: {proc.stderr.strip()[-200:]}"}
     errors = summary.get("errors") or {}
-    return {"code": method, "count": summary["particles"], "requested": count, "status": summary["status"],
+    return {"code": code, "count": summary["particles"], "requested": count, "status": summary["status"],
             "wall_s": summary["wall_seconds"], "error": errors.get(case["error"]), "steps": summary["steps"],
             "diagnostics": summary.get("diagnostics", {})}
 
@@ -83,7 +90,8 @@ def time_to(rows: list[dict], target: float) -> float | None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", choices=sorted(CASES), default="channel")
-    ap.add_argument("--methods", nargs="+", default=["sph", "nvm"])
+    ap.add_argument("--methods", nargs="+", default=["sph", "nvm"],
+                    help=f"methods or variants ({', '.join(VARIANTS)})")
     ap.add_argument("--counts", nargs="+", type=float, default=[1e3, 1e4, 3e4, 6e4, 1e5])
     ap.add_argument("--anuga", default=None, metavar="PYTHON", help="a Python with anuga installed")
     ap.add_argument("--areas", nargs="+", type=float, default=None, help="ANUGA's maximum triangle areas (m^2)")
