@@ -589,7 +589,7 @@ def assert_same_as_qhull(tri, domain, convex):
             if (min(b, c), max(b, c)) in ours & theirs:
                 continue
             d = simp[nbr[t, k]].sum() - b - c
-            centre, r2 = geo._circumcircles(pts, simp[t:t + 1])
+            centre, r2 = geo.circumcircles(pts, simp[t:t + 1])
             assert abs(np.sum((pts[d] - centre[0]) ** 2) - r2[0]) <= 1e-9 * r2[0], (b, c)
 
 
@@ -644,7 +644,7 @@ def test_kinetic_repair_through_inverted_triangles(name):
         assert not rebuilt
         assert_same_as_qhull(new, m.domain, m.convex)
         # the whole triangulation of the hull: valid, covering it, Delaunay
-        whole = geo._restricted(new.points, new.hull_simplices, new.hull_neighbors, m.domain, True)
+        whole = geo.restricted_triangulation(new.points, new.hull_simplices, new.hull_neighbors, m.domain, True)
         area = triangle_areas(whole.points, whole.simplices)
         assert np.all(area > 0)
         assert abs(area.sum() - ConvexHull(pts).volume) <= 1e-12 * m.domain.area
@@ -751,7 +751,7 @@ def test_nodes_dropped_and_added_without_qhull(name):
         pts = np.concatenate([m.points[keep], added])
         assert np.array_equal(new.points, pts)
         assert_same_as_qhull(new, m.domain, m.convex)
-        whole = geo._restricted(new.points, new.hull_simplices, new.hull_neighbors, m.domain, True)
+        whole = geo.restricted_triangulation(new.points, new.hull_simplices, new.hull_neighbors, m.domain, True)
         area = triangle_areas(whole.points, whole.simplices)
         assert np.all(area > 0)
         assert abs(area.sum() - ConvexHull(pts).volume) <= 1e-12 * ConvexHull(pts).volume

@@ -135,10 +135,11 @@ def triangulate(points: np.ndarray, domain: Domain, convex: bool) -> Triangulati
     scale = float(np.max(np.ptp(points, axis=0))) ** 2
     keep = np.abs(area2) > 1e-13 * scale / max(len(points), 1)
     simp, nbr = _restrict(simp, nbr, area2, keep)
-    return _restricted(points, simp, nbr, domain, convex)
+    return restricted_triangulation(points, simp, nbr, domain, convex)
 
 
-def _restricted(points, hull_simp, hull_nbr, domain: Domain, convex: bool) -> Triangulation:
+def restricted_triangulation(points, hull_simp, hull_nbr, domain: Domain,
+                             convex: bool) -> Triangulation:
     """The triangulation of the hull restricted to the domain: in a non-convex domain the triangles whose
     centroid lies outside are dropped (nodes do not neighbour across a re-entrant corner)."""
     simp, nbr = hull_simp, hull_nbr
@@ -146,7 +147,7 @@ def _restricted(points, hull_simp, hull_nbr, domain: Domain, convex: bool) -> Tr
         centroid = (points[simp[:, 0]] + points[simp[:, 1]] + points[simp[:, 2]]) / 3.0
         inside = points_in_polygon(np.ascontiguousarray(centroid), domain.vertices)
         simp, nbr = _restrict(simp, nbr, np.ones(len(simp)), inside)
-    centre, r2 = _circumcircles(points, simp)
+    centre, r2 = circumcircles(points, simp)
     node_tri, offsets, nbrs = _node_neighbours(len(points), simp)
     return Triangulation(points, simp, nbr, centre, r2, node_tri, offsets, nbrs, hull_simp, hull_nbr)
 
@@ -165,7 +166,7 @@ def update(tri: Triangulation, points: np.ndarray, domain: Domain, convex: bool)
     points = np.array(points, dtype=float, order="C")   # its own copy: the next repair starts from these
     status, simp, nbr = _kinetic_repair(tri.points, points, tri.hull_simplices, tri.hull_neighbors)
     if status == 0:
-        return _restricted(points, simp, nbr, domain, convex), False
+        return restricted_triangulation(points, simp, nbr, domain, convex), False
     return triangulate(points, domain, convex), True
 
 
@@ -189,7 +190,7 @@ def change_nodes(tri: Triangulation, keep: np.ndarray, new_points: np.ndarray, d
     status, simp, nbr = _change_nodes(work, tri.hull_simplices, tri.hull_neighbors,
                                       np.nonzero(~keep)[0], len(keep), renumber)
     if status == 0 and _flip_to_delaunay(points, simp, nbr) == 0:
-        return _restricted(points, simp, nbr, domain, convex), False
+        return restricted_triangulation(points, simp, nbr, domain, convex), False
     return triangulate(points, domain, convex), True
 
 
@@ -1000,7 +1001,8 @@ def _restrict(simp, nbr, area2, keep):
 
 
 @njit(cache=True, error_model="numpy")
-def _circumcircles(points, simp):
+def circumcircles(points, simp):
+    """Centre and squared radius of each triangle's circumcircle."""
     nt = simp.shape[0]
     centre = np.empty((nt, 2))
     radius2 = np.empty(nt)
