@@ -19,6 +19,7 @@ import numpy as np
 
 from .errors import OutputError
 
+
 @dataclass
 class Newmark:
     """Explicit Newmark predictor–corrector (SPEC §4, (5.41)/(5.42)).
