@@ -20,10 +20,10 @@ demo: setup
 	@echo "open runs/dambreak_channel_sph/dambreak_channel_sph.pvd (or .xdmf) in ParaView"
 
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 test-slow: setup
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m pytest -q -n auto -m slow
 
 bench: setup
 	$(BIN)/python benchmarks/bench_sph.py
