@@ -218,21 +218,27 @@ def _change_nodes(points, hull_simp, hull_nbr, dropped, n_old, renumber):
         nt = _insert_node(points, simp, nbr, alive, node_tri, nt, v)
         if nt < 0:
             return 1, fail, fail
-    # compact the live triangles, renumber them and their nodes
-    new_tri = np.full(nt, -1, dtype=np.int64)
+    out_simp, out_nbr = _compact_triangles(simp, nbr, alive, nt, renumber)   # and their nodes renumbered
+    return 0, out_simp, out_nbr
+
+
+@njit(cache=True)
+def _compact_triangles(simp, nbr, alive, nt, renumber):
+    """The live triangles among the first `nt`, numbered anew, their nodes mapped through `renumber`."""
+    new_index = np.full(nt, -1, dtype=np.int64)
     m = 0
     for t in range(nt):
         if alive[t]:
-            new_tri[t] = m
+            new_index[t] = m
             m += 1
     out_simp = np.empty((m, 3), dtype=np.int64)
     out_nbr = np.empty((m, 3), dtype=np.int64)
     for t in range(nt):
         if alive[t]:
             for k in range(3):
-                out_simp[new_tri[t], k] = renumber[simp[t, k]]
-                out_nbr[new_tri[t], k] = new_tri[nbr[t, k]] if nbr[t, k] >= 0 else -1
-    return 0, out_simp, out_nbr
+                out_simp[new_index[t], k] = renumber[simp[t, k]]
+                out_nbr[new_index[t], k] = new_index[nbr[t, k]] if nbr[t, k] >= 0 else -1
+    return out_simp, out_nbr
 
 
 @njit(cache=True, inline="always")
@@ -699,20 +705,7 @@ def _kinetic_repair(start, end, hull_simp, hull_nbr):
                 pending, n_pending = _push(pending, n_pending, q)
     else:
         return 7, fail, fail
-    # compact the live triangles
-    new_index = np.full(nt, -1, dtype=np.int64)
-    m = 0
-    for t in range(nt):
-        if alive[t]:
-            new_index[t] = m
-            m += 1
-    out_simp = np.empty((m, 3), dtype=np.int64)
-    out_nbr = np.empty((m, 3), dtype=np.int64)
-    for t in range(nt):
-        if alive[t]:
-            for k in range(3):
-                out_simp[new_index[t], k] = simp[t, k]
-                out_nbr[new_index[t], k] = new_index[nbr[t, k]] if nbr[t, k] >= 0 else -1
+    out_simp, out_nbr = _compact_triangles(simp, nbr, alive, nt, np.arange(end.shape[0]))
     if _flip_to_delaunay(end, out_simp, out_nbr) != 0:
         return 8, fail, fail
     # the hull at the end must be convex (a node that went flat unnoticed would leave a notch)
