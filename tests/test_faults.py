@@ -83,8 +83,9 @@ def vtu_count(out: Path) -> int:
 
 
 def assert_valid_series(out: Path, name: str = NAME, lock_gone: bool = True, killed: bool = False):
-    """Both indexes list exactly the step files on disk; every file reads; no temporary is left (a process
-    killed outright may leave the one it was writing, never indexed; the next run clears it)."""
+    """Both indexes list exactly the step files on disk; every file reads; no temporary is left. A process
+    killed outright may leave the step it was writing: its temporaries, or files renamed into place
+    before the indexes were, never indexed (the next run clears them)."""
     if not killed:
         assert not list(out.glob("*.tmp")), list(out.glob("*.tmp"))
     if lock_gone:
@@ -96,9 +97,14 @@ def assert_valid_series(out: Path, name: str = NAME, lock_gone: bool = True, kil
         assert vtus == [] and h5s == [] and not xdmf.exists()
         return []
     listed = [d.get("file") for d in ET.parse(pvd).getroot().iter("DataSet")]
-    assert listed == vtus
     items = [e.text.split(":")[0] for e in ET.parse(xdmf).getroot().iter("DataItem")
              if e.text and "geometry" in e.text]
+    if killed:   # at most the one step being committed lies on disk unindexed
+        unindexed = sorted(set(vtus) - set(listed)) + sorted(set(h5s) - set(items))
+        step_of = {name.rsplit("_", 1)[1].split(".")[0] for name in unindexed}
+        assert len(step_of) <= 1 and all(int(k) == len(listed) for k in step_of), unindexed
+        vtus, h5s = [v for v in vtus if v in listed], [h for h in h5s if h in items]
+    assert listed == vtus
     assert items == h5s and len(items) == len(listed)
     for vtu, h5 in zip(listed, h5s):
         points = meshio.read(out / vtu).points
