@@ -202,9 +202,10 @@ def summary_table(entries) -> list[str]:
     for name in dict.fromkeys(e["case"] for e in entries):
         pair = {e["method"]: e for e in entries if e["case"] == name}
         ref = next((e.get("reference") for e in pair.values() if e.get("reference")), None) or "–"
-        counts = sorted({e["row"]["particles"] for e in pair.values()
-                         if e["row"] is not None and e["row"].get("particles")})
-        lines.append(f"| `{name}` | {ref} | {' / '.join(f'{c:,}'.replace(',', ' ') for c in counts) or '–'} | "
+        counts = [pair[m]["row"]["particles"] if m in pair and pair[m]["row"] is not None
+                  and pair[m]["row"].get("particles") else None for m in METHODS]   # in the columns' order
+        shown = " / ".join(f"{c:,}".replace(",", " ") if c else "–" for c in counts)
+        lines.append(f"| `{name}` | {ref} | {shown} | "
                      + " | ".join(cell for m in METHODS for cell in _summary_cells(pair[m])) + " |")
     return lines
 

@@ -18,7 +18,7 @@ def e1_1d(count, *extra):
 
 
 def test_1d_default_meets_threshold_and_converges():
-    counts = [250, 500, 1000]   # 2000 too in the slow suite's sweeps (validate.py)
+    counts = [250, 500, 1000]   # 2000 (E1 0.00084) costs as much again; the README table has it
     errors = [e1_1d(n) for n in counts]
     assert errors[2] <= 0.02                      # 1000 particles (measured 0.0046)
     assert all(b < a for a, b in zip(errors, errors[1:]))
