@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import collections
 import io
-import os
 import pathlib
 import pickle
 import re
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ResultsError
+from .output import atomic_write_bytes
 
 FORMAT = 1
 FOLDER = "checkpoints"
@@ -57,22 +57,9 @@ def checkpoint_path(run_dir: Path, step: int) -> Path:
 
 def write_checkpoint(run_dir: Path, checkpoint: Checkpoint) -> Path:
     """Write `checkpoint` whole (temporary file, fsync, rename), then drop all but the last KEEP."""
-    folder = Path(run_dir) / FOLDER
-    folder.mkdir(exist_ok=True)
+    (Path(run_dir) / FOLDER).mkdir(exist_ok=True)
     path = checkpoint_path(run_dir, checkpoint.step)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            pickle.dump(checkpoint, fh, protocol=4)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
+    atomic_write_bytes(path, pickle.dumps(checkpoint, protocol=4))
     for old in list_checkpoints(run_dir)[:-KEEP]:
         old.unlink(missing_ok=True)
     return path

@@ -60,11 +60,16 @@ class RunLog:
 
 def atomic_write_text(path: Path, text: str) -> None:
     """Write `text` under a temporary name, flush it to disk and rename it into place."""
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write `data` under a temporary name, flush it to disk and rename it into place."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
+        with open(tmp, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
