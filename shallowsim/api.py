@@ -74,8 +74,7 @@ def run(case: Case | Prepared | str | Path, out: str | Path | None = None, *, th
                                                       prepared.method, out_dir)
         summary = simulation.run(prepared, out_dir, on_progress=on_progress, on_warning=on_warning,
                                     recorder=recorder)
-    rows = (recorder.gauge_rows, recorder.section_rows) if recorder is not None else ([], [])
-    return RunResult(summary, prepared.state, prepared.case, out_dir, *rows)
+    return _result(summary, prepared, out_dir, recorder)
 
 
 def read_resume(run_dir: str | Path, overrides=None) -> tuple[Case, Checkpoint]:
@@ -100,6 +99,9 @@ def resume(run_dir: str | Path, overrides=None, *, threads: int | None = None, o
     with numba_threads(threads), stop_on_signals():
         summary = simulation.run(prepared, run_dir, on_progress=on_progress, on_warning=on_warning,
                                  resume=checkpoint)
-    recorder = checkpoint.recorder
+    return _result(summary, prepared, run_dir, checkpoint.recorder)
+
+
+def _result(summary, prepared: Prepared, out: Path | None, recorder) -> RunResult:
     rows = (recorder.gauge_rows, recorder.section_rows) if recorder is not None else ([], [])
-    return RunResult(summary, prepared.state, case, run_dir, *rows)
+    return RunResult(summary, prepared.state, prepared.case, out, *rows)

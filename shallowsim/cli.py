@@ -171,7 +171,7 @@ def run(case, out_dir, method, overrides, threads, quiet):
     """Run CASE (a YAML file or a bundled case name) and write VTU/PVD, XDMF and summary.json."""
     with stop_on_signals(_notice) as stop:   # from here on a signal ends the run between two steps
         from . import api   # after click has parsed the command line: --help stays fast
-        from .rundir import describe_owner, lock_folder   # with the solver stack, as above
+        from .rundir import lock_folder   # with the solver stack, as above
         if threads:
             numba_threads(threads)
         try:
@@ -183,9 +183,7 @@ def run(case, out_dir, method, overrides, threads, quiet):
         except KeyboardInterrupt:
             _interrupted("before the run started")
         try:
-            if lock.took_over:
-                click.echo(f"warning: --out {out}: took over the lock left by a run that is gone "
-                           f"({describe_owner(lock.took_over)})", err=True)
+            _warn_took_over(lock, out)
             _warn_disk(case_obj, out)
             try:
                 prepared = api.prepare(case_obj)
@@ -224,6 +222,7 @@ def resume(run_dir, overrides, threads, quiet):
         except CaseError as err:
             _bad_input(err)
         try:
+            _warn_took_over(lock, out)
             try:
                 case_obj, checkpoint = api.read_resume(out, list(overrides))
             except CaseError as err:
@@ -273,6 +272,14 @@ def _finish(summary, out: Path, quiet: bool):
         sys.exit(128 + signal.Signals[summary.stop_signal].value if summary.stop_signal in signal.Signals.__members__
                  else EXIT_INTERRUPTED)
     sys.exit(EXIT_FAILED)
+
+
+def _warn_took_over(lock, out: Path) -> None:
+    """Say that the folder's lock was left by a run that is gone (killed or crashed) and is ours now."""
+    from .rundir import describe_owner   # with the solver stack, loaded by the caller
+    if lock.took_over:
+        click.echo(f"warning: --out {out}: took over the lock left by a run that is gone "
+                   f"({describe_owner(lock.took_over)})", err=True)
 
 
 def _warn_disk(case_obj, out: Path) -> None:
