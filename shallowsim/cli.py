@@ -15,6 +15,7 @@ from pathlib import Path
 import click
 
 from . import catalog
+from .durations import hms
 from .errors import CaseError
 from .interrupts import stop_on_signals
 
@@ -90,7 +91,7 @@ class Progress:
         width = 24
         bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
         line = (f"t = {t:10.4f} / {end:g} s  step {step:7d}  dt {dt:.3e} s  [{bar}] {100 * frac:5.1f}%  "
-                f"ETA {_hms(eta)}")
+                f"ETA {hms(eta)}")
         click.echo(("\r" + line) if self.tty else line, nl=not self.tty, err=True)
         self.shown = self.tty
 
@@ -105,13 +106,6 @@ class Progress:
         if self.enabled and self.tty and self.shown:
             click.echo("", err=True)
             self.shown = False
-
-
-def _hms(seconds: float) -> str:
-    if seconds != seconds or seconds == float("inf"):
-        return "--:--"
-    seconds = int(round(seconds))
-    return f"{seconds // 3600:d}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
 class _Commands(click.Group):

@@ -22,3 +22,10 @@ class OutputError(Exception):
 
 class FolderBusy(CaseError):
     """Another live run writes into the output folder (its lock is held): the CLI exits with status 2."""
+
+
+def error_cause(err: BaseException) -> str:
+    """An exception as the cause in a one-line message: an OSError's own words and file, else its type and text."""
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror + (f" ({err.filename})" if err.filename else "")
+    return " ".join(f"{type(err).__name__}: {err}".split())

@@ -27,6 +27,8 @@ from typing import Callable
 
 import numpy as np
 
+from .durations import hms
+
 
 @dataclass
 class ChecksSpec:
@@ -58,11 +60,6 @@ def energy(state, g: float, datum: float) -> float:
 def _where(state, i: int) -> str:
     x, y = state.position[i]
     return f"particle {int(state.particle_id[i])} at ({x:.6g}, {y:.6g})"
-
-
-def _hms(seconds: float) -> str:
-    seconds = int(round(seconds))
-    return f"{seconds // 3600:d}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
 @dataclass
@@ -206,8 +203,8 @@ class RunMonitor:
                     if changed:
                         grown += f" ({', '.join(changed)})"
                 causes.append(grown)
-            self.warn(f"step {state.step}, t = {state.time:.6g} s: the projected wall time {_hms(projected)} is "
-                      f"{projected / first:.3g} x the first estimate {_hms(first)}: "
+            self.warn(f"step {state.step}, t = {state.time:.6g} s: the projected wall time {hms(projected)} is "
+                      f"{projected / first:.3g} x the first estimate {hms(first)}: "
                       + ("; ".join(causes) if causes else "the machine is busier"))
 
     def _last_dt(self) -> float | None:

@@ -21,7 +21,7 @@ import h5py
 import meshio
 import numpy as np
 
-from .errors import OutputError
+from .errors import OutputError, error_cause
 
 
 def _fsync(path: Path) -> None:
@@ -37,12 +37,6 @@ def _discard(*paths: Path) -> None:
             Path(path).unlink()
         except OSError:
             pass
-
-
-def _cause(err: BaseException) -> str:
-    if isinstance(err, OSError) and err.strerror:
-        return err.strerror
-    return " ".join(f"{type(err).__name__}: {err}".split())
 
 
 class RunLog:
@@ -122,7 +116,7 @@ class SeriesWriter:
             self._remove_stale(keep=kept)
             info = os.stat(self.directory)
         except OSError as err:
-            raise OutputError(f"{self.directory}: {_cause(err)}") from None
+            raise OutputError(f"{self.directory}: {error_cause(err)}") from None
         self.identity = (info.st_dev, info.st_ino)   # a folder removed and made again is not ours
         self.folder_lost = False                     # removed or replaced: nothing more is written there
         if self.steps:
@@ -131,7 +125,7 @@ class SeriesWriter:
                 self._replace_indexes()
             except OSError as err:
                 raise OutputError(f"writing the indexes of {self.name} in {self.directory} failed: "
-                                  f"{_cause(err)}") from None
+                                  f"{error_cause(err)}") from None
 
     def _remove_stale(self, keep: set = frozenset()) -> None:
         """Delete files of an earlier run of the same series so no index points at old data.
@@ -168,14 +162,14 @@ class SeriesWriter:
             self.folder_lost = True
             raise OutputError(f"the output folder {self.directory} was removed during the run") from None
         except OSError as err:
-            raise OutputError(f"the output folder {self.directory}: {_cause(err)}") from None
+            raise OutputError(f"the output folder {self.directory}: {error_cause(err)}") from None
         if (info.st_dev, info.st_ino) != self.identity:
             self.folder_lost = True
             raise OutputError(f"the output folder {self.directory} was replaced during the run")
         try:
             present = {entry.name for entry in os.scandir(self.directory)}
         except OSError as err:
-            raise OutputError(f"the output folder {self.directory}: {_cause(err)}") from None
+            raise OutputError(f"the output folder {self.directory}: {error_cause(err)}") from None
         missing = [step for step in self.steps if not self._files_of(step) <= present]
         if missing:
             names = sorted(self._files_of(missing[0]) - present)
@@ -261,7 +255,7 @@ class SeriesWriter:
             _fsync(tmp)
         except (OSError, ValueError) as err:
             _discard(tmp)
-            raise OutputError(f"writing {vtu_name} in {self.directory} failed: {_cause(err)}") from None
+            raise OutputError(f"writing {vtu_name} in {self.directory} failed: {error_cause(err)}") from None
         except BaseException:
             _discard(tmp)
             raise
@@ -286,7 +280,7 @@ class SeriesWriter:
             if not self.directory.exists():
                 self.folder_lost = True
                 raise OutputError(f"the output folder {self.directory} was removed during the run") from None
-            raise OutputError(f"writing the indexes of {self.name} in {self.directory} failed: {_cause(err)}") from None
+            raise OutputError(f"writing the indexes of {self.name} in {self.directory} failed: {error_cause(err)}") from None
         self.steps = steps
 
     def _stage_h5(self, stem, index, time, points, cells, point_data, cell_data) -> tuple[str, tuple[Path, Path]]:
@@ -306,7 +300,7 @@ class SeriesWriter:
             _fsync(tmp)
         except (OSError, RuntimeError, ValueError) as err:   # h5py reports a failed write as RuntimeError too
             _discard(tmp)
-            raise OutputError(f"writing {h5_name} in {self.directory} failed: {_cause(err)}") from None
+            raise OutputError(f"writing {h5_name} in {self.directory} failed: {error_cause(err)}") from None
         except BaseException:
             _discard(tmp)
             raise

@@ -23,7 +23,7 @@ from . import __version__
 from .analysis import reference_errors, tracks_history, worst_of
 from .case import Case, probe_points
 from .checkpoint import Checkpoint, write_checkpoint
-from .errors import OutputError
+from .errors import OutputError, error_cause
 from .integrate import LoopCarry, LoopResult, run_loop
 from .interrupts import stop_on_signals
 from .machine import process_identity
@@ -201,7 +201,7 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
         try:
             path = write_checkpoint(Path(out_dir), record)
         except OSError as err:
-            raise OutputError(f"writing a checkpoint in {out_dir} failed: {_cause(err)}") from None
+            raise OutputError(f"writing a checkpoint in {out_dir} failed: {error_cause(err)}") from None
         log.write(f"checkpoint t = {s.time:.6g} s, step {s.step}: {path.name}")
 
     def on_step(t, end, step, dt) -> None:
@@ -238,7 +238,7 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
                 write_json(summary_path, summary(None, "running").to_dict())
             except (OutputError, OSError) as err:
                 log = None
-                result = LoopResult("failed", f"cannot write outputs in {out_dir}: {_cause(err)}", state.step, 0.0)
+                result = LoopResult("failed", f"cannot write outputs in {out_dir}: {error_cause(err)}", state.step, 0.0)
         if result is None:
             try:
                 checkpoints = on_checkpoint if outputs is not None and case.time.checkpoint_interval else None
@@ -246,7 +246,7 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
                                   on_progress=on_step, monitor=monitor, stop=stop,
                                   carry=resume.carry if resume is not None else None, on_checkpoint=checkpoints)
             except OSError as err:  # a probe file that cannot be written: keep what was written and say why
-                result = LoopResult("failed", f"cannot write outputs in {out_dir}: {_cause(err)}", state.step, 0.0)
+                result = LoopResult("failed", f"cannot write outputs in {out_dir}: {error_cause(err)}", state.step, 0.0)
         if outputs is not None:
             result.output_times = outputs.times   # what is on disk and indexed
         message = "" if result.status == "completed" else result.message
@@ -263,15 +263,9 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
                               + "".join(f"; {k} {v:.5g}" for k, v in record.errors.items() if isinstance(v, float)))
             except OSError as err:   # the disk filled: the run could not leave its record
                 if record.status != "failed":
-                    record.status, record.message = "failed", f"cannot write {summary_path}: {_cause(err)}"
+                    record.status, record.message = "failed", f"cannot write {summary_path}: {error_cause(err)}"
                     record.errors = {}
     return record
-
-
-def _cause(err: BaseException) -> str:
-    if isinstance(err, OSError) and err.strerror:
-        return f"{err.strerror}" + (f" ({err.filename})" if err.filename else "")
-    return " ".join(str(err).split())
 
 
 def write_case(path: Path, case: Case) -> None:
