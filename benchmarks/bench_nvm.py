@@ -9,6 +9,11 @@ then flips; Qhull only if that fails), clip the Voronoi cells, interpolation wei
 The nodes are moved between steps by a realistic step (dt from the CFL, velocities of
 a developing dam break), so the flips have work to do. Each point runs in a fresh
 process so the peak memory is its own.
+
+Beside the step figure, a short whole run of the same channel (sharp dam, WHOLE_STEPS steps of
+the CFL time step, two outputs to a temporary folder) at the same N gives the whole-run
+throughput (node-steps per wall second of the loop, as summary.json counts it) and its ratio to
+the step figure: what the time loop, constraints, checks, monitor and outputs add to the step.
 """
 from __future__ import annotations
 
@@ -19,7 +24,10 @@ import platform
 import resource
 import subprocess
 import sys
+import tempfile
 import time
+
+WHOLE_STEPS = 25     # steps of the short whole run
 
 
 def _one(n: int, threads: int, steps: int) -> dict:
@@ -32,12 +40,12 @@ def _one(n: int, threads: int, steps: int) -> dict:
 
     numba.set_num_threads(threads)
 
-    def case(count):
-        return parse_case({"name": "bench", "method": "nvm", "time": {"end": 1.0},
+    def case(count, ramp=15, end=1.0):
+        return parse_case({"name": "bench", "method": "nvm", "time": {"end": end, "output_interval": end / 2},
                            "domain": {"rectangle": {"x": [0, 2000], "y": [0, 80]}},
                            "particles": {"count": count},
                            "initial": {"depth": {"type": "dam_break", "position": 1000, "upstream": 1.0,
-                                                 "downstream": 0.25, "ramp": 15}}})
+                                                 "downstream": 0.25, "ramp": ramp}}})
 
     warm = simulation.prepare(case(500))          # compile / load the cached kernels first
     warm.method.accelerations(warm.state)
@@ -59,10 +67,26 @@ def _one(n: int, threads: int, steps: int) -> dict:
     t0 = time.perf_counter()
     Delaunay(state.position)
     qhull = time.perf_counter() - t0
+    whole = _whole_run(case, n)
     return {"N": state.n, "threads": threads, "step_seconds": step, "node_steps_per_second": state.n / step,
+            "whole_run_node_steps_per_second": whole["particle_steps_per_second"],
+            "whole_over_step": whole["particle_steps_per_second"] * step / state.n,
+            "whole_run_steps": whole["steps"], "whole_run_qhull_rebuilds": whole["qhull_rebuilds"],
             "qhull_delaunay_seconds": qhull, "step_over_delaunay": step / qhull,
             "qhull_rebuilds": method.counts["qhull_rebuilds"], "peak_rss_MB": rss1 / 1024,
             "bytes_per_node": (rss1 - rss0) * 1024 / state.n}
+
+
+def _whole_run(case, n: int) -> dict:
+    """A short run of the channel with a sharp dam through the ordinary time loop (api.run, outputs written)."""
+    from shallowsim import api, simulation
+
+    first = simulation.prepare(case(n, ramp=0))
+    end = WHOLE_STEPS * simulation.first_dt(first)
+    with tempfile.TemporaryDirectory() as folder:
+        summary = api.run(case(n, ramp=0, end=end), folder).summary
+    return {"particle_steps_per_second": summary.particle_steps_per_second, "steps": summary.steps,
+            "qhull_rebuilds": summary.diagnostics["qhull_rebuilds"]}
 
 
 def main() -> None:
@@ -78,7 +102,7 @@ def main() -> None:
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
     print(f"{'N':>9} {'thr':>3} {'step ms':>9} {'node-steps/s':>13} {'Delaunay ms':>11} {'step/Delaunay':>13} "
-          f"{'qhull':>5} {'peak MB':>8} {'B/node':>7}")
+          f"{'qhull':>5} {'peak MB':>8} {'B/node':>7} {'whole n-s/s':>12} {'whole/step':>10}")
     for size in args.sizes:
         for threads in sorted(set(args.threads)):
             out = subprocess.run([sys.executable, __file__, "--one", str(int(size)), str(threads),
@@ -86,7 +110,8 @@ def main() -> None:
             r = json.loads(out.stdout.strip().splitlines()[-1])
             print(f"{r['N']:>9} {r['threads']:>3} {r['step_seconds'] * 1e3:>9.1f} {r['node_steps_per_second']:>13.3e} "
                   f"{r['qhull_delaunay_seconds'] * 1e3:>11.1f} {r['step_over_delaunay']:>13.2f} "
-                  f"{r['qhull_rebuilds']:>5} {r['peak_rss_MB']:>8.0f} {r['bytes_per_node']:>7.0f}", flush=True)
+                  f"{r['qhull_rebuilds']:>5} {r['peak_rss_MB']:>8.0f} {r['bytes_per_node']:>7.0f} "
+                  f"{r['whole_run_node_steps_per_second']:>12.3e} {r['whole_over_step']:>10.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -257,7 +257,8 @@ class SeriesWriter:
     def _stage_vtu(self, vtu_name: str, mesh) -> tuple[Path, Path]:
         tmp = self.directory / f"{vtu_name}.tmp"
         try:
-            meshio.write(tmp, mesh, file_format="vtu")
+            # uncompressed binary: zlib took 90 % of a write (10k nodes: 0.76 s of 0.88 s) for files 2.6-3.4x smaller
+            meshio.write(tmp, mesh, file_format="vtu", compression=None)
             _fsync(tmp)
         except (OSError, ValueError) as err:
             _discard(tmp)

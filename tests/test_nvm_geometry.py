@@ -396,6 +396,34 @@ def test_natural_neighbour_weights(name, mode):
 
 
 @pytest.mark.parametrize("mode", list(MODES))
+def test_weights_of_a_point_with_many_natural_neighbours(mode):
+    """The centre of 20 cocircular nodes has all 20 as natural neighbours, more than the single pass keeps
+    per point (interpolation.WIDTH): its weights are still 1/20 each, and the other points' unchanged."""
+    from shallowsim.nvm import interpolation
+    ring = 20
+    assert ring > interpolation.WIDTH
+    angle = 2.0 * np.pi * np.arange(ring) / ring
+    points = np.concatenate([SQUARE.vertices, 5.0 + 2.0 * np.column_stack([np.cos(angle), np.sin(angle)])])
+    tri = geo.triangulate(points, SQUARE, True)
+    rng = np.random.default_rng(5)
+    others = rng.uniform(0.5, 9.5, (50, 2))
+    query = np.ascontiguousarray(np.concatenate([others[:25], [[5.0, 5.0]], others[25:]]))
+    w = weights(tri, query, start_triangles(tri, query), MODES[mode])
+    centre = slice(w.offsets[25], w.offsets[26])
+    assert w.offsets[26] - w.offsets[25] == ring
+    assert np.allclose(w.weight[centre], 1.0 / ring, rtol=0, atol=1e-12)
+    assert np.array_equal(np.sort(w.index[centre]), np.arange(4, 4 + ring))
+    a, b, c = 1.5, -0.8, 0.45
+    f = a + b * points[:, 0] + c * points[:, 1]
+    assert np.max(np.abs(w.apply(f) - (a + b * query[:, 0] + c * query[:, 1]))) <= 1e-12 * np.max(np.abs(f))
+    # the same weights as each point alone (the two-pass path of the centre changed no other point's)
+    for q in (0, 40):
+        alone = weights(tri, query[q:q + 1], start_triangles(tri, query[q:q + 1]), MODES[mode])
+        assert np.array_equal(alone.index, w.index[w.offsets[q]:w.offsets[q + 1]])
+        assert np.array_equal(alone.weight, w.weight[w.offsets[q]:w.offsets[q + 1]])
+
+
+@pytest.mark.parametrize("mode", list(MODES))
 @pytest.mark.parametrize("name", ["random", "hex", "square", "contraction", "contraction_square4", "l_shape"])
 def test_natural_neighbour_interpolant_is_continuous(name, mode):
     """Nearby points give nearby values where the natural-neighbour set changes (on circumcircles), at
@@ -1074,3 +1102,4 @@ def test_remap_with_a_gradient_is_exact_for_a_linear_depth(name):
     assert abs(second.sum() - volume.sum()) <= 1e-12 * volume.sum()
     assert np.max(np.abs(second - exact) / exact) <= 1e-9
     assert np.max(np.abs(first - exact) / exact) >= 1e-5
+

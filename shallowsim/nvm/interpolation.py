@@ -431,16 +431,55 @@ def _scatter(offsets, index, weight, values, n_nodes):
     return out
 
 
+WIDTH = 12   # weights kept per point by the single pass; a point with more (rare: 9 at most seen) takes two passes
+
+
+@njit(cache=True, parallel=True)
+def _weights_once(points, simplices, neighbors, centre, radius2, query, start, mode, count, idx_out, w_out):
+    """The weights of every query point in one pass: count[q] of them, the first WIDTH in row q."""
+    failed = 0
+    nq = query.shape[0]
+    width = idx_out.shape[1]
+    chunk = 64
+    for c in prange((nq + chunk - 1) // chunk):
+        idx, w, iscr, fscr = _scratch()
+        for q in range(c * chunk, min(nq, (c + 1) * chunk)):
+            n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q],
+                           mode, idx, w, iscr, fscr)
+            if n == 0:
+                failed += 1
+            count[q] = n
+            for k in range(min(n, width)):
+                idx_out[q, k] = idx[k]
+                w_out[q, k] = w[k]
+    return failed
+
+
 def weights(tri, query, start_triangles, mode=LAPLACE) -> Weights:
     query = np.ascontiguousarray(query, dtype=float)
     start = np.ascontiguousarray(start_triangles)
+    count = np.zeros(len(query), dtype=np.int64)
+    rows_index = np.empty((len(query), WIDTH), dtype=np.int32)
+    rows_weight = np.empty((len(query), WIDTH))
+    failed = _weights_once(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start,
+                           mode, count, rows_index, rows_weight)
+    if failed:
+        raise RuntimeError(f"natural-neighbour interpolation failed at {failed} point(s)")
+    if count.max(initial=0) > WIDTH:
+        return _weights_two_pass(tri, query, start, mode)
+    offsets = np.zeros(len(query) + 1, dtype=np.int64)
+    np.cumsum(count, out=offsets[1:])
+    used = np.arange(WIDTH)[None, :] < count[:, None]   # row-major: each point's weights in order
+    return Weights(offsets, rows_index[used].astype(np.int64), rows_weight[used], tri.n)
+
+
+def _weights_two_pass(tri, query, start, mode) -> Weights:
+    """Count, then store: for points with more than WIDTH natural neighbours."""
     offsets = np.zeros(len(query) + 1, dtype=np.int64)
     dummy_i = np.empty(0, dtype=np.int64)
     dummy_w = np.empty(0)
-    failed = _weights_pass(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start,
-                           mode, offsets, dummy_i, dummy_w, False)
-    if failed:
-        raise RuntimeError(f"natural-neighbour interpolation failed at {failed} point(s)")
+    _weights_pass(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start,
+                  mode, offsets, dummy_i, dummy_w, False)
     offsets = np.cumsum(offsets)
     index = np.empty(offsets[-1], dtype=np.int64)
     weight = np.empty(offsets[-1])
