@@ -8,6 +8,11 @@ with the source's parameters: Gaussian kernel, kappa = 2, fixed l = 2 dx. One
 "SPH step" is one evaluation of the accelerations, i.e. ghosts + neighbour grid +
 depth summation + momentum, which is what a velocity-Verlet step costs. The form is
 the default (conservative, Monaghan viscosity, no correction) unless the options say otherwise.
+
+Beside the step figure it reports a whole run: the channel dam break (`dambreak_channel`, SPH
+with its defaults, flat start, `--run-count` particles, `--run-end` simulated seconds, outputs
+written to a temporary folder) and its particle-steps per second of the time loop (outputs,
+monitor and Python included; start-up and compilation not), over the step figure at 1e4.
 """
 from __future__ import annotations
 
@@ -82,6 +87,22 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity
             "peak_rss_MB": rss1 / 1024, "bytes_per_particle": (rss1 - rss0) * 1024 / n}
 
 
+def _whole_run(count: int, threads: int, end: float) -> dict:
+    import tempfile
+
+    import numba
+    from shallowsim import api
+    from shallowsim.case import load_case
+
+    numba.set_num_threads(threads)
+    case = load_case("dambreak_channel", [f"particles.count={count}", "initial.depth.ramp=0",
+                                          f"time.end={end}", f"time.output_interval={end / 5}"], "sph")
+    with tempfile.TemporaryDirectory() as out:
+        summary = api.run(case, out, threads=threads).summary
+    return {"N": int(summary.particles), "threads": threads, "loop_seconds": summary.wall_seconds,
+            "particle_steps_per_second": summary.particle_steps_per_second, "steps": summary.steps}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=float, default=[1e4, 1e5, 1e6])
@@ -90,9 +111,15 @@ def main() -> None:
     ap.add_argument("--form", default="conservative", choices=["conservative", "balanced", "source"])
     ap.add_argument("--correction", default="none", choices=["none", "partial", "full"])
     ap.add_argument("--viscosity", default="monaghan", choices=["monaghan", "riemann"])
+    ap.add_argument("--run-count", type=int, default=10000, help="particles of the whole run (0: none)")
+    ap.add_argument("--run-end", type=float, default=10.0, help="simulated seconds of the whole run")
     ap.add_argument("--one", nargs=2, type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--run", nargs=2, type=int, help=argparse.SUPPRESS)
     ap.add_argument("--json", help="also write the rows to this file")
     args = ap.parse_args()
+    if args.run:
+        print(json.dumps(_whole_run(args.run[0], args.run[1], args.run_end)))
+        return
     if args.one:
         print(json.dumps(_one(args.one[0], args.one[1], args.steps, args.form, args.correction,
                               args.viscosity)))
@@ -117,6 +144,21 @@ def main() -> None:
                   f"{row['particle_steps_per_second']:>17.3e} {row['step_over_query_pairs']:>16.2f} "
                   f"{row['pairs_per_particle']:>10.1f} {row['peak_rss_MB']:>8.0f} "
                   f"{row['bytes_per_particle']:>10.0f}", flush=True)
+    if args.run_count > 0:
+        print(f"# whole run: dambreak_channel, SPH defaults, {args.run_end:g} s simulated, outputs written; "
+              "particle-steps/s of the time loop over the step figure at 1e4 particles")
+        for threads in sorted(set(args.threads)):
+            out = subprocess.run([sys.executable, __file__, "--run", str(args.run_count), str(threads),
+                                  "--run-end", str(args.run_end)], capture_output=True, text=True, check=True)
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            steps = [r for r in rows if r["threads"] == threads]
+            near = min(steps, key=lambda r: abs(r["N"] - 1e4)) if steps else None
+            row["over_step_figure"] = row["particle_steps_per_second"] / near["particle_steps_per_second"] \
+                if near else None
+            rows.append({"whole_run": row})
+            share = f"{100 * row['over_step_figure']:.0f} % of the step figure at N={near['N']}" if near else ""
+            print(f"{row['N']:>9} {threads:>3} whole run {row['loop_seconds']:.2f} s loop, {row['steps']} steps: "
+                  f"{row['particle_steps_per_second']:.3e} particle-steps/s  {share}", flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)

@@ -86,7 +86,7 @@ def test_accelerations_match_numpy(form, viscosity, correction, moment_fix, dim)
         np.testing.assert_allclose(grad_corr[work.is_real], gc_ref, rtol=1e-8, atol=1e-12)
     acc = np.zeros((n_all, 2))
     pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
-                        corr, grad_corr, work.is_real, work.offsets, work.nbr, *solver._kernel_args(),
+                        corr, grad_corr, work.is_real, work.offsets, work.nbr, work.bands, *solver._kernel_args(),
                         9.81, solver.form, solver.viscosity, 0.8, 0.5, params.eps, solver.correction, moment_fix,
                         False, np.zeros((1, 2, 2)), acc)
     expected = ref.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega,
@@ -155,7 +155,7 @@ def test_moment_correction_gives_the_exact_gradient_at_a_free_edge(dim):
         n_all = len(work.source)
         acc = np.zeros((n_all, 2))
         pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, bed,
-                            np.ones(n_all), np.zeros((n_all, 2)), work.is_real, work.offsets, work.nbr,
+                            np.ones(n_all), np.zeros((n_all, 2)), work.is_real, work.offsets, work.nbr, work.bands,
                             *solver._kernel_args(), 9.81, solver.form, solver.viscosity, 1.0, 0.0, params.eps,
                             solver.correction, fix, False, np.zeros((1, 2, 2)), acc)
         out[fix] = acc[work.is_real]

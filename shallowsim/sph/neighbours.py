@@ -150,3 +150,12 @@ def neighbour_list(query, query_radius, active, pos, radius, cell_start, ncx, nc
             _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
                    ncx, ncy, xmin, ymin, cell_size, r_max, neighbours, counts[i])
     return counts, neighbours
+
+
+def row_bands(grid: BucketGrid, radius_max: float) -> np.ndarray:
+    """Sorted positions where bands of grid rows start (and the end): each band is at least as many rows
+    as `neighbour_list` reaches for a radius up to `radius_max`, so every neighbour of a particle lies
+    in its band or the next (the sorted order runs row by row) and alternate bands never share one."""
+    rows = max(int(math.ceil(radius_max / grid.cell_size)), 1)
+    firsts = np.arange(0, grid.ncy, rows) * grid.ncx
+    return np.append(grid.cell_start[firsts], grid.cell_start[-1]).astype(np.int64)

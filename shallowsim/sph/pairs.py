@@ -3,8 +3,9 @@
 All arrays are in bucket-sorted order (see neighbours.py) and hold the real
 particles and their wall ghosts. Each loop runs over the real particles i and
 their CSR neighbour list (offsets, nbr), which holds every j within a margin of
-the supports, self included; the kernel itself cuts at the exact support. A loop
-writes nothing but entry i, so it parallelises with prange.
+the supports, self included; the kernel itself cuts at the exact support. A gathering
+loop writes nothing but entry i, so it parallelises with prange; `accelerations` takes
+each pair once and writes both ends, by bands of rows (see its docstring).
 
 Kernel arguments, always in this order: dim, kind, support (in units of l),
 shift (see kernels.shift), norm.
@@ -41,21 +42,20 @@ def ipow(x, k):
 
 
 @njit(cache=True, inline="always")
-def _gather_sums(i, l, pos, mass, offsets, nbr, dim, kind, support, shift):
-    """sum_j m_j f(q_ij) and sum_j m_j (dim f + q f') with q = r_ij / l."""
-    xi, yi = pos[i, 0], pos[i, 1]
-    inv_l2 = 1.0 / (l * l)
+def _gather_sums(count, r2s, masses, inv_l2, dim, kind, support, shift):
+    """sum_j m_j f(q_ij) and sum_j m_j (dim f + q f') with q = r_ij / l, over a particle's first `count`
+    squared distances and masses (gathered once, reused by every Newton step)."""
     s_f = 0.0
     s_dl = 0.0
-    for k in range(offsets[i], offsets[i + 1]):
-        j = nbr[k]
-        dx = xi - pos[j, 0]
-        dy = yi - pos[j, 1]
-        q2 = (dx * dx + dy * dy) * inv_l2
+    for k in range(count):
+        q2 = r2s[k] * inv_l2
         f, g_q = kernel_q2(kind, q2, dim, support, shift)
-        s_f += mass[j] * f
-        s_dl += mass[j] * (dim * f + q2 * g_q)
+        s_f += masses[k] * f
+        s_dl += masses[k] * (dim * f + q2 * g_q)
     return s_f, s_dl
+
+
+DENSITY_CHUNK = 256   # particles per parallel task in `density` (each has its own scratch arrays)
 
 
 @njit(cache=True, parallel=True)
@@ -72,37 +72,52 @@ def density(pos, mass, nominal, smoothing, is_real, offsets, nbr, dim, kind, sup
     their cap, so the caller can rebuild the list with room and redo.
     """
     n = pos.shape[0]
-    capped = 0
-    for i in prange(n):
-        if not is_real[i]:
-            continue
-        l = smoothing[i]
-        s_f, s_dl = _gather_sums(i, l, pos, mass, offsets, nbr, dim, kind, support, shift)
-        if variable:
-            cap = l_cap[i]
-            for _ in range(50):
-                ld = ipow(l, dim)
-                h = norm * s_f / ld
-                target = nominal[i] * ipow(ratio / l, dim)
-                slope = -norm * s_dl / (ld * l) + dim * target / l   # d(h - target)/dl
-                if slope > 0:
-                    l_new = l - (h - target) / slope
-                else:  # fixed-point step where Newton has no descent direction
-                    l_new = ratio * (nominal[i] / h) ** (1.0 / dim)
-                l_new = min(max(l_new, 0.7 * l), 1.4 * l, cap)
-                done = abs(l_new - l) <= 1e-7 * l
-                l = l_new
-                s_f, s_dl = _gather_sums(i, l, pos, mass, offsets, nbr, dim, kind, support, shift)
-                if done or l == cap:
-                    break
-            if l >= cap:
-                capped += 1
-            smoothing[i] = l
-        ld = ipow(l, dim)
-        h = norm * s_f / ld
-        depth[i] = h
-        omega[i] = 1.0 - norm * s_dl / (ld * dim * h) if variable else 1.0
-    return capped
+    longest = 0
+    for i in range(n):
+        longest = max(longest, offsets[i + 1] - offsets[i])
+    n_chunks = (n + DENSITY_CHUNK - 1) // DENSITY_CHUNK
+    capped_in = np.zeros(n_chunks, dtype=np.int64)
+    for chunk in prange(n_chunks):
+        r2s = np.empty(longest)
+        masses = np.empty(longest)
+        for i in range(chunk * DENSITY_CHUNK, min((chunk + 1) * DENSITY_CHUNK, n)):
+            if not is_real[i]:
+                continue
+            xi, yi = pos[i, 0], pos[i, 1]
+            count = offsets[i + 1] - offsets[i]
+            for k in range(count):
+                j = nbr[offsets[i] + k]
+                dx = xi - pos[j, 0]
+                dy = yi - pos[j, 1]
+                r2s[k] = dx * dx + dy * dy
+                masses[k] = mass[j]
+            l = smoothing[i]
+            s_f, s_dl = _gather_sums(count, r2s, masses, 1.0 / (l * l), dim, kind, support, shift)
+            if variable:
+                cap = l_cap[i]
+                for _ in range(50):
+                    ld = ipow(l, dim)
+                    h = norm * s_f / ld
+                    target = nominal[i] * ipow(ratio / l, dim)
+                    slope = -norm * s_dl / (ld * l) + dim * target / l   # d(h - target)/dl
+                    if slope > 0:
+                        l_new = l - (h - target) / slope
+                    else:  # fixed-point step where Newton has no descent direction
+                        l_new = ratio * (nominal[i] / h) ** (1.0 / dim)
+                    l_new = min(max(l_new, 0.7 * l), 1.4 * l, cap)
+                    done = abs(l_new - l) <= 1e-7 * l
+                    l = l_new
+                    s_f, s_dl = _gather_sums(count, r2s, masses, 1.0 / (l * l), dim, kind, support, shift)
+                    if done or l == cap:
+                        break
+                if l >= cap:
+                    capped_in[chunk] += 1
+                smoothing[i] = l
+            ld = ipow(l, dim)
+            h = norm * s_f / ld
+            depth[i] = h
+            omega[i] = 1.0 - norm * s_dl / (ld * dim * h) if variable else 1.0
+    return int(np.sum(capped_in))
 
 
 @njit(cache=True, parallel=True)
@@ -135,13 +150,83 @@ def shepard(pos, mass, depth, smoothing, is_real, offsets, nbr, dim, kind, suppo
         grad_corr[i, 1] = -gy_sum * gnorm / (s * s)
 
 
+@njit(cache=True, inline="always")
+def _one_side(i, j, dx, dy, grad, grad_i, grad_j, wbar, pi_ij, mass, depth, bed, area, inv_omega, corr,
+              grad_corr, g, form, correction, moment_fix):
+    """Particle i's terms from its neighbour j (dx, dy = x_i - x_j), as (5.38)-(5.39) and SPEC §2 write
+    them: what i's acceleration loses, and with moment_fix the difference term's sum and first moment.
+    A pair calls it once per side, so the kernel (the costly part) is evaluated once per pair."""
+    # kernel gradient vector G used by the sums; the corrected one keeps i <-> j
+    # antisymmetry in the conservative forms and follows (5.39) literally in the source form
+    gxv = grad * dx
+    gyv = grad * dy
+    if correction != NO_CORRECTION:
+        cfac = corr[j] if form == SOURCE else 0.5 * (corr[i] + corr[j])
+        gxv *= cfac
+        gyv *= cfac
+        if correction == FULL:
+            if form == SOURCE:
+                gxv -= wbar * grad_corr[j, 0]
+                gyv -= wbar * grad_corr[j, 1]
+            else:
+                gxv += 0.5 * wbar * (grad_corr[i, 0] - grad_corr[j, 0])
+                gyv += 0.5 * wbar * (grad_corr[i, 1] - grad_corr[j, 1])
+    lose_x = 0.0
+    lose_y = 0.0
+    px = 0.0
+    py = 0.0
+    bxx = 0.0
+    bxy = 0.0
+    byx = 0.0
+    byy = 0.0
+    coef = 0.0
+    if form != SOURCE:
+        # the difference term: bed (conservative) or free surface (balanced), g V_j (q_j - q_i)
+        zi = bed[i]
+        diff = g * area[j] * ((bed[j] - zi) if form == CONSERVATIVE else (depth[j] + bed[j] - (depth[i] + zi)))
+        coef = 2.0 * mass[j] * pi_ij / (depth[i] + depth[j])
+        if moment_fix:
+            px = diff * gxv
+            py = diff * gyv
+            bxx = area[j] * gxv * dx
+            bxy = area[j] * gxv * dy
+            byx = area[j] * gyv * dx
+            byy = area[j] * gyv * dy
+        else:
+            coef += diff
+    if form == CONSERVATIVE:
+        # viscous and bed terms on the symmetrised gradient; bed by the SPH difference form
+        if correction == NO_CORRECTION:
+            p = 0.5 * g * mass[j] * (grad_i * inv_omega[i] + grad_j * inv_omega[j])
+            lose_x = p * dx + coef * gxv
+            lose_y = p * dy + coef * gyv
+        else:
+            coef += g * mass[j]
+            lose_x = coef * gxv
+            lose_y = coef * gyv
+    elif form == BALANCED:
+        lose_x = coef * gxv
+        lose_y = coef * gyv
+    else:
+        coef = area[j] * (g * (depth[i] + bed[i] + depth[j] + bed[j]) + pi_ij)
+        lose_x = coef * gxv
+        lose_y = coef * gyv
+    return lose_x, lose_y, px, py, bxx, bxy, byx, byy
+
+
 @njit(cache=True, parallel=True)
-def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr,
+def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
                   dim, kind, support, shift, norm, g, form, viscosity, alpha, beta, eps_rel,
                   correction, moment_fix, reconstruct, vel_grad, acc):
     """Momentum equation: free-surface (pressure) term and artificial viscosity, per form (SPEC §2).
 
     Kernel gradients are grad_i W(r, l) = G(l) (x_i - x_j) with G = norm (f'/q) / l^(dim+2).
+
+    Each pair of real particles is evaluated once (from the lower sorted index) and both sides get
+    their terms; a pair with a ghost only from the real side. The sorted order runs by rows of grid
+    cells and `bands` (see neighbours.row_bands) cuts it into bands at least as tall as any
+    neighbour's reach, so a pair's other particle lies in the same band or the next: the even bands
+    run in parallel, then the odd ones, and no two threads write the same particle.
 
     With `reconstruct` (MUSCL-type), the viscosity acts on the velocity jump between the two
     particles less what their velocity gradients (`vel_grad`, see velocity_gradient) explain:
@@ -162,108 +247,109 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
     wave_speed = np.sqrt(g * depth)
     area = mass / depth                 # V_j = m_j / h_j
     inv_omega = 1.0 / omega
+    inv_l2 = 1.0 / (smoothing * smoothing)
     eps_rel2 = 0.25 * eps_rel * eps_rel
-    for i in prange(n):
-        if not is_real[i]:
-            continue
-        xi, yi = pos[i, 0], pos[i, 1]
-        ui, vi = vel[i, 0], vel[i, 1]
-        hi, li = depth[i], smoothing[i]
-        ci = wave_speed[i]
-        zi = bed[i]
-        etai = hi + zi
-        inv_li2 = 1.0 / (li * li)
-        gnorm_i = norm / ipow(li, dim + 2)
-        ax = 0.0
-        ay = 0.0
-        px = 0.0                        # moment_fix: the difference term's sum and the first moment B
-        py = 0.0
-        bxx = 0.0
-        bxy = 0.0
-        byx = 0.0
-        byy = 0.0
-        for k in range(offsets[i], offsets[i + 1]):
-            j = nbr[k]
-            dx = xi - pos[j, 0]
-            dy = yi - pos[j, 1]
-            r2 = dx * dx + dy * dy
-            if r2 == 0.0:
-                continue
-            lj = smoothing[j]
-            fi, gqi = kernel_q2(kind, r2 * inv_li2, dim, support, shift)
-            if lj == li:
-                fj, gqj, gnorm_j = fi, gqi, gnorm_i
-            else:
-                fj, gqj = kernel_q2(kind, r2 / (lj * lj), dim, support, shift)
-                gnorm_j = norm / ipow(lj, dim + 2)
-            grad_i = gnorm_i * gqi        # grad_i W(r, l_i) = grad_i * (dx, dy)
-            grad_j = gnorm_j * gqj
-            if grad_i == 0.0 and grad_j == 0.0:
-                continue
-            grad = 0.5 * (grad_i + grad_j)  # symmetrised kernel gradient
-            lsum = li + lj
-            vr = (ui - vel[j, 0]) * dx + (vi - vel[j, 1]) * dy
-            if reconstruct:
-                vr = _reconstructed_jump(vr, dx, dy, vel_grad, i, j)
-            if viscosity == RIEMANN:
-                pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * vr / math.sqrt(r2 + eps_rel2 * lsum * lsum)
-            elif vr < 0.0:
-                mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
-                pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * mu + beta * mu * mu
-            else:
-                pi_ij = 0.0
-            # kernel gradient vector G used by the sums; the corrected one keeps i <-> j
-            # antisymmetry in the conservative forms and follows (5.39) literally in the source form
-            gxv = grad * dx
-            gyv = grad * dy
-            if correction != NO_CORRECTION:
-                cfac = corr[j] if form == SOURCE else 0.5 * (corr[i] + corr[j])
-                gxv *= cfac
-                gyv *= cfac
-                if correction == FULL:
-                    wbar = 0.5 * norm * (fi / ipow(li, dim) + fj / ipow(lj, dim))
-                    if form == SOURCE:
-                        gxv -= wbar * grad_corr[j, 0]
-                        gyv -= wbar * grad_corr[j, 1]
+    fix = moment_fix and form != SOURCE
+    # moment_fix: per particle the difference term's sum (px, py) and the first moment B (bxx bxy byx byy)
+    moments = np.zeros((n if fix else 1, 6))
+    acc[:] = 0.0
+    n_bands = bands.shape[0] - 1
+    for colour in range(2):
+        for half in prange((n_bands - colour + 1) // 2):
+            band = 2 * half + colour
+            for i in range(bands[band], bands[band + 1]):
+                if not is_real[i]:
+                    continue
+                xi, yi = pos[i, 0], pos[i, 1]
+                ui, vi = vel[i, 0], vel[i, 1]
+                li = smoothing[i]
+                ci = wave_speed[i]
+                gnorm_i = norm / ipow(li, dim + 2)
+                ax = 0.0
+                ay = 0.0
+                px = 0.0
+                py = 0.0
+                bxx = 0.0
+                bxy = 0.0
+                byx = 0.0
+                byy = 0.0
+                for k in range(offsets[i], offsets[i + 1]):
+                    j = nbr[k]
+                    both = is_real[j]
+                    if both and j <= i:   # a pair of real particles: taken once, from its lower index
+                        continue
+                    dx = xi - pos[j, 0]
+                    dy = yi - pos[j, 1]
+                    r2 = dx * dx + dy * dy
+                    if r2 == 0.0:
+                        continue
+                    lj = smoothing[j]
+                    fi, gqi = kernel_q2(kind, r2 * inv_l2[i], dim, support, shift)
+                    if lj == li:
+                        fj, gqj, gnorm_j = fi, gqi, gnorm_i
                     else:
-                        gxv += 0.5 * wbar * (grad_corr[i, 0] - grad_corr[j, 0])
-                        gyv += 0.5 * wbar * (grad_corr[i, 1] - grad_corr[j, 1])
-            if form != SOURCE:
-                # the difference term: bed (conservative) or free surface (balanced), g V_j (q_j - q_i)
-                diff = g * area[j] * ((bed[j] - zi) if form == CONSERVATIVE else (depth[j] + bed[j] - etai))
-                coef = 2.0 * mass[j] * pi_ij / (hi + depth[j])
-                if moment_fix:
-                    px += diff * gxv
-                    py += diff * gyv
-                    bxx -= area[j] * gxv * dx
-                    bxy -= area[j] * gxv * dy
-                    byx -= area[j] * gyv * dx
-                    byy -= area[j] * gyv * dy
-                else:
-                    coef += diff
-            if form == CONSERVATIVE:
-                # viscous and bed terms on the symmetrised gradient; bed by the SPH difference form
-                if correction == NO_CORRECTION:
-                    p = 0.5 * g * mass[j] * (grad_i * inv_omega[i] + grad_j * inv_omega[j])
-                    ax -= p * dx + coef * gxv
-                    ay -= p * dy + coef * gyv
-                else:
-                    coef += g * mass[j]
-                    ax -= coef * gxv
-                    ay -= coef * gyv
-            elif form == BALANCED:
-                ax -= coef * gxv
-                ay -= coef * gyv
-            else:
-                coef = area[j] * (g * (etai + depth[j] + bed[j]) + pi_ij)
-                ax -= coef * gxv
-                ay -= coef * gyv
-        if moment_fix and form != SOURCE:
-            cx, cy = _moment_solve(dim, bxx, bxy, byx, byy, px, py)
-            ax -= cx
-            ay -= cy
-        acc[i, 0] = ax
-        acc[i, 1] = ay
+                        fj, gqj = kernel_q2(kind, r2 * inv_l2[j], dim, support, shift)
+                        gnorm_j = norm / ipow(lj, dim + 2)
+                    grad_i = gnorm_i * gqi        # grad_i W(r, l_i) = grad_i * (dx, dy)
+                    grad_j = gnorm_j * gqj
+                    if grad_i == 0.0 and grad_j == 0.0:
+                        continue
+                    grad = 0.5 * (grad_i + grad_j)  # symmetrised kernel gradient
+                    lsum = li + lj
+                    vr = (ui - vel[j, 0]) * dx + (vi - vel[j, 1]) * dy
+                    if reconstruct:
+                        vr = _reconstructed_jump(vr, dx, dy, vel_grad, i, j)
+                    if viscosity == RIEMANN:
+                        pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * vr / math.sqrt(r2 + eps_rel2 * lsum * lsum)
+                    elif vr < 0.0:
+                        mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
+                        pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * mu + beta * mu * mu
+                    else:
+                        pi_ij = 0.0
+                    wbar = 0.0
+                    if correction == FULL:
+                        wbar = 0.5 * norm * (fi / ipow(li, dim) + fj / ipow(lj, dim))
+                    tx, ty, tpx, tpy, txx, txy, tyx, tyy = _one_side(
+                        i, j, dx, dy, grad, grad_i, grad_j, wbar, pi_ij, mass, depth, bed, area, inv_omega,
+                        corr, grad_corr, g, form, correction, fix)
+                    ax -= tx
+                    ay -= ty
+                    if fix:
+                        px += tpx
+                        py += tpy
+                        bxx -= txx
+                        bxy -= txy
+                        byx -= tyx
+                        byy -= tyy
+                    if both:
+                        tx, ty, tpx, tpy, txx, txy, tyx, tyy = _one_side(
+                            j, i, -dx, -dy, grad, grad_j, grad_i, wbar, pi_ij, mass, depth, bed, area, inv_omega,
+                            corr, grad_corr, g, form, correction, fix)
+                        acc[j, 0] -= tx
+                        acc[j, 1] -= ty
+                        if fix:
+                            moments[j, 0] += tpx
+                            moments[j, 1] += tpy
+                            moments[j, 2] -= txx
+                            moments[j, 3] -= txy
+                            moments[j, 4] -= tyx
+                            moments[j, 5] -= tyy
+                acc[i, 0] += ax
+                acc[i, 1] += ay
+                if fix:
+                    moments[i, 0] += px
+                    moments[i, 1] += py
+                    moments[i, 2] += bxx
+                    moments[i, 3] += bxy
+                    moments[i, 4] += byx
+                    moments[i, 5] += byy
+    if fix:
+        for i in prange(n):
+            if is_real[i]:
+                cx, cy = _moment_solve(dim, moments[i, 2], moments[i, 3], moments[i, 4], moments[i, 5],
+                                       moments[i, 0], moments[i, 1])
+                acc[i, 0] -= cx
+                acc[i, 1] -= cy
 
 
 @njit(cache=True, inline="always")

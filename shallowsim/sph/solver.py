@@ -23,7 +23,7 @@ from . import kernels, pairs, walls
 from .buffers import ParticleBuffers
 from .seeding import initial_surface, seed
 from .parameters import SPHParameters
-from .neighbours import build_grid, neighbour_list
+from .neighbours import build_grid, neighbour_list, row_bands
 
 _FORMS = {"conservative": pairs.CONSERVATIVE, "balanced": pairs.BALANCED, "source": pairs.SOURCE}
 _VISCOSITIES = {"riemann": pairs.RIEMANN, "monaghan": pairs.MONAGHAN}
@@ -61,6 +61,7 @@ class _Work:
     l_cap: np.ndarray
     offsets: np.ndarray
     nbr: np.ndarray
+    bands: np.ndarray       # sorted positions where bands of grid rows start (pairs.accelerations)
     depth: np.ndarray | None = None
     omega: np.ndarray | None = None
 
@@ -297,7 +298,8 @@ class SPHSolver(Method):
         self._reach = reach
         pos, vel, source = self._with_ghosts(state, velocity, reach)
         typical = float(np.median(l_search)) if self.variable else float(l_search[0])
-        grid = build_grid(pos, self.support * typical, self.dim)
+        # cells of half the typical support: a query visits less area beyond its disc than with whole ones
+        grid = build_grid(pos, 0.5 * self.support * typical, self.dim)
         order = grid.order
         src = source[order]
         spos = np.ascontiguousarray(pos[order])
@@ -307,7 +309,7 @@ class SPHSolver(Method):
                                       grid.ncy, grid.xmin, grid.ymin, grid.cell_size)
         return _Work(order, src, is_real, spos, np.ascontiguousarray(vel[order]), state.volume[src],
                      state.arrays["nominal"][src], state.bed[src], smoothing_length[src], l_search[src], offsets,
-                     nbr)
+                     nbr, row_bands(grid, float(np.max(radius))))
 
     def _density(self, state, work: _Work) -> int:
         """Summation depth of the real particles, then copied to their ghosts."""
@@ -368,9 +370,9 @@ class SPHSolver(Method):
         if self.correction != pairs.NO_CORRECTION:
             corr, grad_corr = self._shepard(state, work)
         vel_grad = self._velocity_gradient(state, work) if self.reconstruct else _NO_GRADIENT
-        acc = np.zeros((n_all, 2))
+        acc = np.empty((n_all, 2))
         pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
-                            corr, grad_corr, work.is_real, work.offsets, work.nbr, *self._kernel_args(),
+                            corr, grad_corr, work.is_real, work.offsets, work.nbr, work.bands, *self._kernel_args(),
                             self.g, self.form, self.viscosity, self.params.alpha, self.params.beta,
                             self.params.eps, self.correction, self.moment_fix, self.reconstruct, vel_grad, acc)
         out = np.empty((state.n, 2))
