@@ -47,12 +47,14 @@ def density(pos, mass, smoothing, real, kind, dim, kappa=2.0):
 
 
 def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, real, *, kind, dim, g,
-                  form, viscosity, alpha, beta, eps, correction, kappa=2.0, moment_fix=False):
+                  form, viscosity, alpha, beta, eps, correction, kappa=2.0, moment_fix=False,
+                  jump_switch=0.0):
     """The momentum equation of SPEC §2 for the real particles, as in pairs.accelerations.
 
     moment_fix: the difference term (bed in the conservative form, eta in the balanced one) is taken
     out of the pair sums and multiplied by the inverse first moment B_i = sum_j V_j G_ij (x_j - x_i)^T
     (symmetric part, eigenvalues clipped at 0.05; in 1D its xx entry).
+    jump_switch > 0: each pair's viscosity times min(1, |h_i - h_j| / (jump_switch (h_i + h_j) / 2)).
     """
     xi = pos[real][:, None, :]
     d = xi - pos[None, :, :]                       # x_i - x_j
@@ -78,6 +80,8 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
     else:
         mu = lbar * vr / (r2 + eps_abs ** 2)
         pi = np.where(vr < 0, -alpha * 0.5 * (ci + cj) * mu + beta * mu ** 2, 0.0)
+    if jump_switch > 0:
+        pi = pi * np.minimum(1.0, np.abs(hi - hj) / (jump_switch * 0.5 * (hi + hj)))
     if correction != "none":
         ci_corr = corr[real][:, None]
         cj_corr = corr[None, :]

@@ -98,6 +98,43 @@ def test_accelerations_match_numpy(form, viscosity, correction, moment_fix, dim)
     np.testing.assert_allclose(acc[work.is_real], expected, rtol=1e-8, atol=1e-10 * scale)
 
 
+@pytest.mark.parametrize("viscosity", ["riemann", "monaghan"])
+@pytest.mark.parametrize("dim", [1, 2])
+def test_viscosity_switch_matches_numpy(viscosity, dim):
+    """sph.viscosity_switch: each pair's viscosity scaled by min(1, relative depth jump / switch), as the
+    brute-force sum does; the switch really changes the result on this layout (a broken factor shows)."""
+    kernel = "wendland_c2" if dim == 2 else "gaussian"
+    params = SPHParameters(kernel=kernel, smoothing=1.4, viscosity=viscosity, alpha=0.8, beta=0.5,
+                           momentum="conservative", viscosity_switch=0.05)
+    state, solver = build(dim, params, velocity=1.0)
+    work = solver.update_depth(state)
+    n_all = len(work.source)
+    out = {}
+    for switch in (0.0, 0.05):
+        acc = np.zeros((n_all, 2))
+        pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
+                            np.ones(n_all), np.zeros((n_all, 2)), work.is_real, work.offsets, work.nbr,
+                            *solver._kernel_args(), 9.81, solver.form, solver.viscosity, 0.8, 0.5, params.eps,
+                            solver.correction, False, False, np.zeros((1, 2, 2)), acc, switch)
+        expected = ref.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega,
+                                     work.bed, np.ones(n_all), np.zeros((n_all, 2)), work.is_real, kind=kernel,
+                                     dim=dim, g=9.81, form="conservative", viscosity=viscosity, alpha=0.8,
+                                     beta=0.5, eps=params.eps, correction="none", jump_switch=switch)
+        scale = np.max(np.abs(expected))
+        np.testing.assert_allclose(acc[work.is_real], expected, rtol=1e-8, atol=1e-10 * scale)
+        out[switch] = acc[work.is_real]
+    assert np.max(np.abs(out[0.05] - out[0.0])) > 1e-3 * np.max(np.abs(out[0.0]))
+    # the solver passes the option through
+    np.testing.assert_allclose(solver.accelerations(state), _real_order(out[0.05], work), rtol=1e-10, atol=1e-12)
+
+
+def _real_order(acc_sorted_real, work):
+    """Accelerations of the real particles in sorted order, back in state order."""
+    out = np.empty_like(acc_sorted_real)
+    out[work.source[work.is_real]] = acc_sorted_real
+    return out
+
+
 @pytest.mark.parametrize("smoothing_length", ["fixed", "variable"])
 @pytest.mark.parametrize("viscosity", ["riemann", "monaghan"])
 def test_conservative_form_conserves_momentum(smoothing_length, viscosity):

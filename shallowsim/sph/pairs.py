@@ -138,7 +138,7 @@ def shepard(pos, mass, depth, smoothing, is_real, offsets, nbr, dim, kind, suppo
 @njit(cache=True, parallel=True)
 def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr,
                   dim, kind, support, shift, norm, g, form, viscosity, alpha, beta, eps_rel,
-                  correction, moment_fix, reconstruct, vel_grad, acc):
+                  correction, moment_fix, reconstruct, vel_grad, acc, jump_switch=0.0):
     """Momentum equation: free-surface (pressure) term and artificial viscosity, per form (SPEC §2).
 
     Kernel gradients are grad_i W(r, l) = G(l) (x_i - x_j) with G = norm (f'/q) / l^(dim+2).
@@ -148,6 +148,10 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
     the jump (u_i - u_j).r, r = x_i - x_j, loses minmod(r^T G_i r, r^T G_j r, jump), so a linear
     velocity field (smooth compression or expansion) feels none, a shock (one side flat) all of
     it, and the jump never changes sign. The jump is symmetric in i and j: momentum is conserved.
+
+    With `jump_switch` > 0, the viscosity of a pair is scaled by _jump_factor (its relative depth
+    jump over `jump_switch`, at most 1): full at a shock, which steepens to particle scale, and
+    weak on the gentle slopes of small waves, which it only smeared (the cylinder's 1 % front).
 
     With `moment_fix`, the difference term P_i = sum_j V_j (q_j - q_i) G_ij (q = eta in the
     balanced form, the bed z in the conservative one) is replaced by B_i^-1 P_i, B_i =
@@ -212,6 +216,8 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
                 pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * mu + beta * mu * mu
             else:
                 pi_ij = 0.0
+            if jump_switch > 0.0:
+                pi_ij *= _jump_factor(hi, depth[j], jump_switch)
             # kernel gradient vector G used by the sums; the corrected one keeps i <-> j
             # antisymmetry in the conservative forms and follows (5.39) literally in the source form
             gxv = grad * dx
@@ -264,6 +270,12 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
             ay -= cy
         acc[i, 0] = ax
         acc[i, 1] = ay
+
+
+@njit(cache=True, inline="always")
+def _jump_factor(hi, hj, threshold):
+    """min(1, |h_i - h_j| / (threshold h_ij)), h_ij the pair's mean depth: symmetric in i and j."""
+    return min(1.0, 2.0 * abs(hi - hj) / (threshold * (hi + hj)))
 
 
 @njit(cache=True, inline="always")

@@ -23,6 +23,9 @@ class SPHParameters:
     viscosity: str = option_choice("monaghan", ("monaghan", "riemann"))
     alpha: float = option_number(1.0, minimum=0, help="viscosity coefficient (Riemann: scales the source's (5.40))")
     beta: float = option_number(0.0, minimum=0, help="Monaghan's quadratic coefficient")
+    viscosity_switch: float = option_number(0.0, minimum=0, maximum=1.0,
+                                            help="> 0: a pair's viscosity x min(1, its relative depth jump / "
+                                                 "this); 0: always full")
     reconstruction: str = option_choice("none", ("none", "muscl", "muscl_bj"),
                                         help="viscosity on the velocity jump the (minmod; muscl_bj: also "
                                              "Barth-Jespersen limited) gradients leave")

@@ -372,7 +372,8 @@ class SPHSolver(Method):
         pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
                             corr, grad_corr, work.is_real, work.offsets, work.nbr, *self._kernel_args(),
                             self.g, self.form, self.viscosity, self.params.alpha, self.params.beta,
-                            self.params.eps, self.correction, self.moment_fix, self.reconstruct, vel_grad, acc)
+                            self.params.eps, self.correction, self.moment_fix, self.reconstruct, vel_grad, acc,
+                            self.params.viscosity_switch)
         out = np.empty((state.n, 2))
         out[work.source[work.is_real]] = acc[work.is_real]
         if self.dim == 1:
