@@ -239,3 +239,15 @@ def test_channel_dam_break_at_10k_particles(extra, e1_max):
     errors = _channel(10000, *extra)
     assert errors["E1_axis"] <= e1_max
     assert errors["TV_axis"] <= 1.1 * errors["TV_reference"]
+
+
+# --------------------------------------------------------------------------- 5. the cylindrical dam break
+def test_viscosity_switch_sharpens_the_cylinder_front():
+    """The 1.0 m / 0.95 m column (r0 = 5 m, t = 5 s, polar layout) at ~2500 particles against the radial
+    reference: with sph.viscosity_switch 0.02 the peer's perturbation L1 measured 0.985, the full viscosity
+    1.071 (the 1 % front was smeared by it; at 10k particles 0.627 against 0.715). Volume exact."""
+    case, prep, result, initial_volume = run_case("cylindrical", [
+        "particles.count=2500", "time.output_interval=5", "sph.viscosity_switch=0.02"], method="sph")
+    assert result.status == "completed", result.message
+    assert prep.state.total_volume == pytest.approx(initial_volume, rel=1e-12)
+    assert reference_errors(case, prep.method, prep.state)["perturbation_L1"] <= 1.03
