@@ -241,12 +241,13 @@ def test_limited_viscosity_sharpens_without_new_oscillations():
     """Issue 4, item 5: the default (limited where nodes recede, alpha 1.5 / 1) against the source's
     unlimited Rusanov viscosity (alpha 1 both ways) at 3 000 nodes: E1 0.078 -> 0.060 and the
     total variation of depth on the axis not above the unlimited scheme's (0.857 vs 0.867; the
-    exact profile's is 0.75). Limiting where nodes approach too raised it to 0.95."""
+    exact profile's is 0.75). Limiting where nodes approach too raised it to 0.95. Both without the
+    vertex relaxation (issue 13), which these figures predate."""
     figures = {}
     for name, sets in (("unlimited", ["nvm.viscosity=rusanov", "nvm.alpha=1", "nvm.alpha_expansion=1"]),
                        ("limited", [])):
         case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "time.output_interval=30",
-                                                                *sets])
+                                                                "nvm.relax=0", *sets])
         assert result.status == "completed", result.message
         figures[name] = reference_errors(case, prep.method, prep.state)
         _volume_checks(prep, volume)
@@ -255,3 +256,88 @@ def test_limited_viscosity_sharpens_without_new_oscillations():
     assert limited["TV_axis"] <= unlimited["TV_axis"]
     assert unlimited["TV_reference"] == pytest.approx(0.75, rel=1e-3)
     assert limited["TV_axis"] >= limited["TV_reference"] - 0.02   # the measure sees the whole profile
+
+
+# --------------------------------------------------------------------------- the odd-even mode (issue 13)
+def test_node_forces_miss_the_odd_even_mode_that_the_relaxation_damps(tmp_path):
+    """On a hex lattice a depth alternating row to row pushes the mass-cell vertices but gives the
+    interior nodes no force (the compatible force is a two-cell-wide central difference; measured
+    1e-14 against vertex forces of O(10)): nothing would remove it. The relaxation velocity sees it,
+    and is zero for a linear free surface (measured 1e-15), so a smooth slope is not diffused."""
+    from shallowsim.nvm.forces import limited_gradients, vertex_forces, vertex_relaxation
+    path = tmp_path / "box.yaml"
+    path.write_text(textwrap.dedent(BOX.replace("END", "1.0").replace("NVM", "{}")))
+    prep = simulation.prepare(load_case(path, []))   # the seeded lattice, not run
+    method, pos = prep.method, prep.state.position
+    mass, cells = method.mass, method.cells
+    far = lambda p: np.min(np.column_stack([p, 100.0 - p]), axis=1) > 3 * method.spacing  # noqa: E731
+    interior = far(pos)
+    rows = np.unique(np.round(pos[interior, 1], 6))
+    row = np.round((pos[:, 1] - rows[0]) / np.median(np.diff(rows))).astype(int)
+    bed = np.zeros(len(mass.vertices))
+
+    def forces(eta):
+        f_v = vertex_forces(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, eta, bed, 9.81)
+        grad = limited_gradients(cells.poly_start, cells.poly_vert, cells.label, pos, eta[:, None])[:, 0, :]
+        drift = vertex_relaxation(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, pos, eta, grad,
+                                  bed, np.ones(len(eta)), 9.81, 1.0 / method.spacing)
+        return f_v, method.vertex_weights.scatter(f_v)[interior], drift[far(mass.vertices)]
+
+    f_v, node_force, drift = forces(1.0 + 0.01 * (-1.0) ** row)
+    assert np.abs(node_force).max() <= 1e-10 * np.abs(f_v).max()
+    mode_drift = np.abs(drift).max()
+    assert mode_drift > 1e-3
+    f_v, node_force, drift = forces(1.0 + 0.002 * pos[:, 0] + 0.001 * pos[:, 1])
+    assert np.abs(node_force).max() > 1e-3 * np.abs(f_v).max()     # the nodes do see a slope
+    assert np.abs(drift).max() <= 1e-10 * mode_drift
+
+
+def test_relaxation_removes_the_sharp_dam_break_wiggles():
+    """Sharp dam (no ramp) at 3 000 nodes, Stoker: the relaxation (default) takes the total variation
+    on the axis from 1.034 to 0.780 (exact 0.75: no wiggles left) and E1 from 0.0668 to 0.0563
+    (10 000 nodes: 0.041 -> 0.034, TV 1.034 -> 0.800)."""
+    figures = {}
+    for name, sets in (("plain", ["nvm.relax=0"]), ("relaxed", [])):
+        case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "initial.depth.ramp=0",
+                                                                "time.output_interval=30", *sets])
+        assert result.status == "completed", result.message
+        figures[name] = reference_errors(case, prep.method, prep.state)
+        _volume_checks(prep, volume)
+    plain, relaxed = figures["plain"], figures["relaxed"]
+    exact = relaxed["TV_reference"]
+    assert exact == pytest.approx(0.75, rel=1e-3)
+    assert plain["TV_axis"] > 1.25 * exact                       # the plateau's odd-even wiggles
+    assert exact - 0.02 <= relaxed["TV_axis"] <= 1.1 * exact
+    assert relaxed["E1_axis"] <= 0.06
+    assert relaxed["E1_axis"] <= 0.9 * plain["E1_axis"]
+
+
+def _cylinder_wiggles(prep, case) -> float:
+    """Wiggles of depth on the 0 and 45 degree rays, through the front: the radial solution falls to
+    a dip, rises to the front and falls, so any other extremum adds twice its height to the variation
+    over those three monotone pieces. Relative to the column's disturbance (0.05 m); the larger ray."""
+    from shallowsim.analysis import radial_solution
+    r = np.linspace(0.0, 5.0 + 3.1 * prep.state.time, 1200)
+    ref = np.interp(r, *(lambda s: (s.r, s.depth))(radial_solution(case, prep.state.time)))
+    out = 0.0
+    for angle in (0.0, 0.25 * np.pi):
+        h = prep.method.sample_depth(prep.state, r[:, None] * np.array([[np.cos(angle), np.sin(angle)]]))
+        dip = int(np.argmin(h[:np.argmax(ref)]))
+        peak = dip + int(np.argmax(h[dip:]))
+        cuts = [0, dip, peak, len(r) - 1]
+        out = max(out, sum(np.sum(np.abs(np.diff(h[a:b + 1]))) - abs(h[b] - h[a]) for a, b in zip(cuts, cuts[1:])))
+    return out / 0.05
+
+
+def test_relaxation_removes_the_cylinder_ring_ripple():
+    """Polar layout, 4 000 nodes, t = 3 s: ring-to-ring ripples inside the front add 0.084 of the
+    disturbance to the variation without the relaxation, 0 with it (10 000 nodes, t = 5 s:
+    perturbation L1 0.58 -> 0.54)."""
+    wiggles = {}
+    for name, sets in (("plain", ["nvm.relax=0"]), ("relaxed", [])):
+        case, prep, result = run_in_memory("cylindrical", ["particles.count=4000", "time.end=3",
+                                                           "time.output_interval=3", *sets])
+        assert result.status == "completed", result.message
+        wiggles[name] = _cylinder_wiggles(prep, case)
+    assert wiggles["plain"] > 0.04
+    assert wiggles["relaxed"] <= 0.01

@@ -35,7 +35,7 @@ def vertex_forces(poly_owner, poly_vert, vert_index, vertices, eta, bed_at_verte
 
 @njit(cache=True, parallel=True)
 def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha, alpha_expansion, eps,
-                    grad, limited, edge_cap):
+                    grad, limited, edge_cap, approach_limit):
     """Rusanov viscosity as an antisymmetric flux h_IJ Pi_IJ / 2 through each Voronoi edge (a force).
 
     With `limited`, where the nodes recede the jump (u_I - u_J).r (r = x_I - x_J) loses the part a
@@ -63,14 +63,15 @@ def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha
                 lam = 0.5 * (ci + np.sqrt(g * depth[j]))
                 a = alpha if vr < 0.0 else alpha_expansion
                 jump = vr
-                if limited and vr > 0.0:   # receding nodes: r^T G r at both ends
+                if limited and (vr > 0.0 or approach_limit > 0.0):   # r^T G r at both ends
                     gi = (rx * (grad[i, 0, 0] * rx + grad[i, 0, 1] * ry)
                           + ry * (grad[i, 1, 0] * rx + grad[i, 1, 1] * ry))
                     gj = (rx * (grad[j, 0, 0] * rx + grad[j, 0, 1] * ry)
                           + ry * (grad[j, 1, 0] * rx + grad[j, 1, 1] * ry))
                     # minmod of the two ends and the jump itself: a flat side (a shock) keeps it all
                     if gi * gj > 0.0 and gi * vr > 0.0:
-                        jump = vr - np.sign(vr) * min(abs(gi), abs(gj), abs(vr))
+                        part = min(abs(gi), abs(gj), abs(vr))
+                        jump = vr - np.sign(vr) * (part if vr > 0.0 else approach_limit * part)
                 pi_ij = -a * lam * jump / np.sqrt(rx * rx + ry * ry + eps2)
                 f = 0.25 * (depth[i] + depth[j]) * pi_ij
                 # an edge reaching over dry land couples no more than edge_cap |r| of it
@@ -169,3 +170,44 @@ def edge_midpoints(poly_start, poly_vert, x, y):
                 mids[k, 1] = 0.5 * (y[k] + y[k1])
                 owner[k] = i
     return mids, owner
+
+
+@njit(cache=True)
+def vertex_relaxation(poly_owner, poly_vert, vert_index, vertices, pos, eta, grad_eta, bed_at_vertex, depth, g,
+                      rate):
+    """Velocity of every mass-cell vertex, rate f~_v / (c_v h_v): f~_v is vertex_forces with each cell's
+    free surface reconstructed at v, eta_J + G_J.(v - x_J) (G_J limited), instead of its flat eta_J.
+
+    The cells' reconstructions agree at v where eta is linear, and all are flat for a lake at rest: f~
+    is then zero. Where they disagree (the odd-even depth mode, which the nodes' forces, a two-cell-wide
+    central difference, do not see; the step of a sharp dam) the vertices move towards the lower
+    pressure, carrying depth from the deeper cell to the shallower one: a limited mass diffusion.
+    h_v, c_v: the mean depth of the cells around v and its wave speed; rate (1 / length) is a factor
+    over the spacing: a depth jump dh across an edge moves it at ~ factor c dh / h (Rusanov's mass
+    flux for a factor of about 1/2).
+    """
+    n_vertices = vertices.shape[0]
+    out = np.zeros((n_vertices, 2))
+    h_sum = np.zeros(n_vertices)
+    count = np.zeros(n_vertices)
+    for p in range(poly_owner.shape[0]):
+        s, e = poly_vert[p], poly_vert[p + 1]
+        j = poly_owner[p]
+        for k in range(s, e):
+            kp = k - 1 if k > s else e - 1
+            kn = k + 1 if k + 1 < e else s
+            v, vp, vn = vert_index[k], vert_index[kp], vert_index[kn]
+            eta_v = (eta[j] + grad_eta[j, 0] * (vertices[v, 0] - pos[j, 0])
+                     + grad_eta[j, 1] * (vertices[v, 1] - pos[j, 1]))
+            h = max(eta_v - bed_at_vertex[v], 0.0)
+            p_v = 0.5 * g * h * h
+            out[v, 0] += p_v * 0.5 * (vertices[vn, 1] - vertices[vp, 1])
+            out[v, 1] += p_v * 0.5 * (vertices[vp, 0] - vertices[vn, 0])
+            h_sum[v] += depth[j]
+            count[v] += 1.0
+    for v in range(n_vertices):
+        h = h_sum[v] / count[v] if count[v] > 0.0 else 0.0
+        scale = rate / (np.sqrt(g * h) * h) if h > 0.0 else 0.0
+        out[v, 0] *= scale
+        out[v, 1] *= scale
+    return out

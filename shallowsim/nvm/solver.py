@@ -31,6 +31,12 @@ Each evaluation:
    on the Voronoi edges (alpha where nodes approach, alpha_expansion where they recede); with
    `viscosity: muscl` (default) the receding jumps are those of limited reconstructions.
 
+   The compatible force is a two-cell-wide central difference: an odd-even depth pattern (row to
+   row, ring to ring) gives the nodes no force and would stay. With `relax` (default 1) the mass
+   cells' vertices also drift, between evaluations, with the pressure of the cells' limited linear
+   reconstructions at them (forces.vertex_relaxation): zero where the surface is linear or flat (a
+   lake at rest), a limited mass diffusion where neighbouring cells disagree.
+
 Walls: nodes are seeded on every wall; wall nodes slide along it (the normal
 velocity and acceleration are removed) and corner nodes stay. The nodes then
 cover the domain, interpolation is exact for linear fields up to the walls, and
@@ -62,7 +68,7 @@ from . import geometry as geo
 from . import remap, walls
 from .adapt import distance_ratio, merge_and_split
 from .buffers import NodeBuffers
-from .forces import edge_midpoints, green_gradient, limited_gradients, vertex_forces, viscous_forces
+from .forces import edge_midpoints, green_gradient, limited_gradients, vertex_forces, vertex_relaxation, viscous_forces
 from .interpolation import LAPLACE, SIBSON, interpolate_fields, merge_weights, weights
 from .masscells import MassCells
 from .parameters import NVMParameters
@@ -96,6 +102,7 @@ class NVMSolver(Method):
         self.wet_edge = False       # dry land in the domain: the mass cells end at a wet edge
         self.counts = {"remaps": 0, "triangulations": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0}
         self._prev_position = None
+        self._relaxation = None     # (mass cells, time, vertex velocity) of the last evaluation (nvm.relax)
 
     # ------------------------------------------------------------------ seeding
     def seed(self, case) -> ParticleState:
@@ -223,6 +230,7 @@ class NVMSolver(Method):
         displacement = state.position - self._prev_position
         can_remap = self.params.remap and self.buffers is None
         untangled = self.mass.vertices.copy() if can_remap and self.wet_edge else None
+        self._relax(state.time)
         if np.any(displacement):   # with the weights of the configuration the nodes moved from
             self.mass.move(self.vertex_weights.apply(displacement), self.domain.vertices)
         self._geometry(state)
@@ -243,11 +251,19 @@ class NVMSolver(Method):
             if limited else self._no_gradient
         force = viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, state.position,
                                velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps,
-                               grad, limited, 2.0 if self.fixed_cells else np.inf)
+                               grad, limited, 2.0 if self.fixed_cells else np.inf,
+                               self.params.approach_limit)
         if self.params.momentum == "compatible":
             mass = self.mass
+            bed_at_vertex = self.bed_field(mass.vertices)
             vertex_force = vertex_forces(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, eta,
-                                         self.bed_field(mass.vertices), self.g)
+                                         bed_at_vertex, self.g)
+            if self.params.relax > 0 and not self.fixed_cells:
+                eta_gradient = limited_gradients(cells.poly_start, cells.poly_vert, cells.label, state.position,
+                                                 eta[:, None])[:, 0, :]
+                self._relaxation = (mass, state.time, vertex_relaxation(
+                    mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, state.position, eta,
+                    eta_gradient, bed_at_vertex, state.depth, self.g, self.params.relax / self.spacing))
             acc = (self.vertex_weights.scatter(vertex_force) + force) / state.volume[:, None]
         else:
             # (7.9): viscous flux Pi/2 per unit depth on the Voronoi cell, pressure g eta~
@@ -263,6 +279,17 @@ class NVMSolver(Method):
         return acc
 
     _no_gradient = np.zeros((1, 2, 2))
+
+    def _relax(self, time: float) -> None:
+        """nvm.relax: the vertices drift down the potential energy at the velocity of the last evaluation,
+        over the time since it (one step late; dissipative, zero for a lake at rest), damping the
+        odd-even depth mode the nodes' forces do not see. Skipped when the mass cells changed since."""
+        if self._relaxation is None:
+            return
+        mass, since, vertex_velocity = self._relaxation
+        self._relaxation = None
+        if mass is self.mass and time > since:
+            self.mass.move((time - since) * vertex_velocity, self.domain.vertices)
 
     def gradient(self, values: np.ndarray) -> np.ndarray:
         """Green-theorem gradient on the Voronoi cells, (1/A_I) sum_e f~_e n_e s_e (SPEC §3).
