@@ -280,7 +280,7 @@ def test_node_forces_miss_the_odd_even_mode_that_the_relaxation_damps(tmp_path):
         f_v = vertex_forces(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, eta, bed, 9.81)
         grad = limited_gradients(cells.poly_start, cells.poly_vert, cells.label, pos, eta[:, None])[:, 0, :]
         drift = vertex_relaxation(mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, pos, eta, grad,
-                                  bed, np.ones(len(eta)), 9.81, 1.0 / method.spacing)
+                                  bed, np.ones(len(eta)), 9.81, 1.0 / method.spacing, method.spacing)
         return f_v, method.vertex_weights.scatter(f_v)[interior], drift[far(mass.vertices)]
 
     f_v, node_force, drift = forces(1.0 + 0.01 * (-1.0) ** row)
@@ -294,8 +294,8 @@ def test_node_forces_miss_the_odd_even_mode_that_the_relaxation_damps(tmp_path):
 
 def test_relaxation_removes_the_sharp_dam_break_wiggles():
     """Sharp dam (no ramp) at 3 000 nodes, Stoker: the relaxation (default) takes the total variation
-    on the axis from 1.034 to 0.780 (exact 0.75: no wiggles left) and E1 from 0.0668 to 0.0563
-    (10 000 nodes: 0.041 -> 0.034, TV 1.034 -> 0.800)."""
+    on the axis from 1.034 to 0.786 (exact 0.75: no wiggles left) and E1 from 0.0668 to 0.0564
+    (10 000 nodes: 0.041 -> 0.034, TV 1.034 -> 0.807)."""
     figures = {}
     for name, sets in (("plain", ["nvm.relax=0"]), ("relaxed", [])):
         case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "initial.depth.ramp=0",

@@ -35,7 +35,7 @@ def vertex_forces(poly_owner, poly_vert, vert_index, vertices, eta, bed_at_verte
 
 @njit(cache=True, parallel=True)
 def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha, alpha_expansion, eps,
-                    grad, limited, edge_cap, approach_limit):
+                    grad, limited, edge_cap):
     """Rusanov viscosity as an antisymmetric flux h_IJ Pi_IJ / 2 through each Voronoi edge (a force).
 
     With `limited`, where the nodes recede the jump (u_I - u_J).r (r = x_I - x_J) loses the part a
@@ -63,15 +63,14 @@ def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha
                 lam = 0.5 * (ci + np.sqrt(g * depth[j]))
                 a = alpha if vr < 0.0 else alpha_expansion
                 jump = vr
-                if limited and (vr > 0.0 or approach_limit > 0.0):   # r^T G r at both ends
+                if limited and vr > 0.0:   # receding nodes: r^T G r at both ends
                     gi = (rx * (grad[i, 0, 0] * rx + grad[i, 0, 1] * ry)
                           + ry * (grad[i, 1, 0] * rx + grad[i, 1, 1] * ry))
                     gj = (rx * (grad[j, 0, 0] * rx + grad[j, 0, 1] * ry)
                           + ry * (grad[j, 1, 0] * rx + grad[j, 1, 1] * ry))
                     # minmod of the two ends and the jump itself: a flat side (a shock) keeps it all
                     if gi * gj > 0.0 and gi * vr > 0.0:
-                        part = min(abs(gi), abs(gj), abs(vr))
-                        jump = vr - np.sign(vr) * (part if vr > 0.0 else approach_limit * part)
+                        jump = vr - np.sign(vr) * min(abs(gi), abs(gj), abs(vr))
                 pi_ij = -a * lam * jump / np.sqrt(rx * rx + ry * ry + eps2)
                 f = 0.25 * (depth[i] + depth[j]) * pi_ij
                 # an edge reaching over dry land couples no more than edge_cap |r| of it
@@ -174,7 +173,7 @@ def edge_midpoints(poly_start, poly_vert, x, y):
 
 @njit(cache=True)
 def vertex_relaxation(poly_owner, poly_vert, vert_index, vertices, pos, eta, grad_eta, bed_at_vertex, depth, g,
-                      rate):
+                      rate, spacing):
     """Velocity of every mass-cell vertex, rate f~_v / (c_v h_v): f~_v is vertex_forces with each cell's
     free surface reconstructed at v, eta_J + G_J.(v - x_J) (G_J limited), instead of its flat eta_J.
 
@@ -184,7 +183,7 @@ def vertex_relaxation(poly_owner, poly_vert, vert_index, vertices, pos, eta, gra
     pressure, carrying depth from the deeper cell to the shallower one: a limited mass diffusion.
     h_v, c_v: the mean depth of the cells around v and its wave speed; rate (1 / length) is a factor
     over the spacing: a depth jump dh across an edge moves it at ~ factor c dh / h (Rusanov's mass
-    flux for a factor of about 1/2).
+    flux for a factor of about 1/2), its speed capped at 0.1 factor c_v.
     """
     n_vertices = vertices.shape[0]
     out = np.zeros((n_vertices, 2))
@@ -207,7 +206,17 @@ def vertex_relaxation(poly_owner, poly_vert, vert_index, vertices, pos, eta, gra
             count[v] += 1.0
     for v in range(n_vertices):
         h = h_sum[v] / count[v] if count[v] > 0.0 else 0.0
-        scale = rate / (np.sqrt(g * h) * h) if h > 0.0 else 0.0
+        if h <= 0.0:
+            out[v, 0] = out[v, 1] = 0.0
+            continue
+        c = np.sqrt(g * h)
+        scale = rate / (c * h)
+        # at most 0.1 c per unit of rate * spacing: a strong jump (a 10:1 dam) would else move a
+        # vertex by a large part of a cell in one step and tangle or drain the cells
+        speed = scale * np.sqrt(out[v, 0] ** 2 + out[v, 1] ** 2)
+        cap = 0.1 * c * rate * spacing
+        if speed > cap:
+            scale *= cap / speed
         out[v, 0] *= scale
         out[v, 1] *= scale
     return out

@@ -19,9 +19,6 @@ class NVMParameters:
     alpha_expansion: float = option_number(1.0, minimum=0, help="... where they recede (the source: = alpha)")
     viscosity: str = option_choice("muscl", ("rusanov", "muscl"),
                                    help="muscl (receding jumps of limited reconstructions) | rusanov (node jumps)")
-    approach_limit: float = option_number(0.0, minimum=0, maximum=1.0,
-                                          help="muscl: fraction of the limited linear part taken off the jump where "
-                                               "nodes approach (0: the full jump, 1: limited as where they recede)")
     relax: float = option_number(1.0, minimum=0, maximum=2.0,
                                  help="compatible: mass-cell vertices drift with the pressure of the cells' "
                                       "limited reconstructions at them, relax f~_v / (c h spacing), damping "

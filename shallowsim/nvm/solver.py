@@ -251,8 +251,7 @@ class NVMSolver(Method):
             if limited else self._no_gradient
         force = viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, state.position,
                                velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps,
-                               grad, limited, 2.0 if self.fixed_cells else np.inf,
-                               self.params.approach_limit)
+                               grad, limited, 2.0 if self.fixed_cells else np.inf)
         if self.params.momentum == "compatible":
             mass = self.mass
             bed_at_vertex = self.bed_field(mass.vertices)
@@ -263,7 +262,7 @@ class NVMSolver(Method):
                                                  eta[:, None])[:, 0, :]
                 self._relaxation = (mass, state.time, vertex_relaxation(
                     mass.poly_owner, mass.poly_vert, mass.vert_index, mass.vertices, state.position, eta,
-                    eta_gradient, bed_at_vertex, state.depth, self.g, self.params.relax / self.spacing))
+                    eta_gradient, bed_at_vertex, state.depth, self.g, self.params.relax / self.spacing, self.spacing))
             acc = (self.vertex_weights.scatter(vertex_force) + force) / state.volume[:, None]
         else:
             # (7.9): viscous flux Pi/2 per unit depth on the Voronoi cell, pressure g eta~
