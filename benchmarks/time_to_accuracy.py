@@ -44,7 +44,9 @@ CASES = {
 # named variants of a method (--methods sph sph+muscl): the method and the settings they add
 VARIANTS = {"sph+muscl": ("sph", ["sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.5",
                                   "sph.kernel=cubic_spline"]),
-            "sph+area": ("sph", ["sph.initial_mass=area", "sph.seeding=lattice"])}
+            "sph+area": ("sph", ["sph.initial_mass=area", "sph.seeding=lattice"]),
+            "sph+switch": ("sph", ["sph.viscosity_switch=0.02"]),
+            "nvm+norelax": ("nvm", ["nvm.relax=0"])}
 
 
 def run_ours(case: dict, code: str, count: int, workdir: Path) -> dict:

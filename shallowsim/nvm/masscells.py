@@ -52,23 +52,9 @@ class MassCells:
         n_unique = int(index.max()) + 1
         vertices = np.zeros((n_unique, 2))
         vertices[index] = xy
-        poly_owner, poly_vert, vert_index = [], [0], []
-        for p in range(len(cells.poly_owner)):
-            ids = index[cells.poly_vert[p]:cells.poly_vert[p + 1]]
-            keep = ids != np.roll(ids, 1)            # drop zero-length edges
-            ids = ids[keep] if keep.any() else ids[:1]
-            if len(ids) < 3:
-                continue
-            poly_owner.append(cells.poly_owner[p])
-            vert_index.extend(ids.tolist())
-            poly_vert.append(len(vert_index))
-        poly_owner = np.array(poly_owner, dtype=np.int64)
-        poly_vert = np.array(poly_vert, dtype=np.int64)
-        vert_index = np.array(vert_index, dtype=np.int64)
+        poly_owner, poly_vert, vert_index, hint = _shared_polygons(cells.poly_owner, cells.poly_vert, index,
+                                                                   n_unique)
         kind = vertex_kinds(vertices, domain_vertices, tol)
-        hint = np.zeros(n_unique, dtype=np.int64)
-        for p in range(len(poly_owner)):
-            hint[vert_index[poly_vert[p]:poly_vert[p + 1]]] = poly_owner[p]
         mc = cls(vertices, kind, poly_owner, poly_vert, vert_index, hint, np.zeros(len(poly_owner)))
         mc.reference_area = mc.polygon_areas()
         return mc
@@ -249,26 +235,63 @@ class BucketGrid:
 
 
 def _merge_points(xy: np.ndarray, tol: float) -> np.ndarray:
-    """Index of each point's cluster (points closer than tol are one vertex)."""
-    tree = cKDTree(xy)
-    pairs = tree.query_pairs(tol, output_type="ndarray")
-    parent = np.arange(len(xy))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for a, b in pairs:
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[max(ra, rb)] = min(ra, rb)
-    roots = np.array([find(a) for a in range(len(xy))])
+    """Index of each point's cluster (points closer than tol are one vertex), clusters numbered in the
+    order of their lowest point."""
+    pairs = cKDTree(xy).query_pairs(tol, output_type="ndarray")
+    roots = _cluster_roots(len(xy), pairs.reshape(-1, 2).astype(np.int64))
     _, index = np.unique(roots, return_inverse=True)
     return index
 
 
+@njit(cache=True)
+def _cluster_roots(n, pairs):
+    """Union-find over the close pairs; each point's root is the lowest point of its cluster."""
+    parent = np.arange(n)
+    for k in range(pairs.shape[0]):
+        ra, rb = pairs[k, 0], pairs[k, 1]
+        while parent[ra] != ra:
+            parent[ra] = parent[parent[ra]]
+            ra = parent[ra]
+        while parent[rb] != rb:
+            parent[rb] = parent[parent[rb]]
+            rb = parent[rb]
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    for a in range(n):
+        r = a
+        while parent[r] != r:
+            r = parent[r]
+        parent[a] = r
+    return parent
+
+
+@njit(cache=True)
+def _shared_polygons(owner, poly_vert, index, n_vertices):
+    """The clipped cells' polygons on the merged vertices: zero-length edges dropped, polygons left with
+    fewer than three vertices dropped; and a node whose cell has each vertex (the last one listed)."""
+    out_owner = np.empty(owner.shape[0], dtype=np.int64)
+    out_start = np.zeros(owner.shape[0] + 1, dtype=np.int64)
+    out_index = np.empty(index.shape[0], dtype=np.int64)
+    hint = np.zeros(n_vertices, dtype=np.int64)
+    n_poly = 0
+    used = 0
+    for p in range(owner.shape[0]):
+        s, e = poly_vert[p], poly_vert[p + 1]
+        kept = 0
+        for k in range(s, e):
+            previous = index[k - 1] if k > s else index[e - 1]
+            if index[k] != previous:
+                out_index[used + kept] = index[k]
+                kept += 1
+        if kept < 3:   # collapsed to an edge or a point
+            continue
+        for k in range(used, used + kept):
+            hint[out_index[k]] = owner[p]
+        used += kept
+        out_owner[n_poly] = owner[p]
+        n_poly += 1
+        out_start[n_poly] = used
+    return out_owner[:n_poly].copy(), out_start[:n_poly + 1].copy(), out_index[:used].copy(), hint
 def vertex_kinds(vertices, domain_vertices, tol):
     kind = np.full(len(vertices), INTERIOR, dtype=np.int64)
     m = len(domain_vertices)
