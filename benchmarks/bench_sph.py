@@ -64,8 +64,11 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity
     state = ParticleState(2, pos, np.zeros((n, 2)), depth0 * dx * dx, depth0.copy(), np.zeros(n),
                           np.arange(n), g=9.81)
     domain = Domain(2, np.array([[0, 0], [length, 0], [length, length], [0, length]], dtype=float))
+    # area masses: the step costs the same with fitted ones, and the fit (a sparse solve whose LU fallback
+    # takes ~20 KB per particle with this kernel's 47 neighbours at 1e5) would be what the peak measured
     params = SPHParameters(kernel="gaussian", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
-                           correction=correction, momentum=form, viscosity=viscosity)
+                           correction=correction, momentum=form, viscosity=viscosity, initial_mass="area",
+                           seeding="lattice")
     solver = SPHSolver(params, domain, fields.Constant(0.0), 9.81, dx)
     solver.initialise(state)
     solver.accelerations(state)          # compile / warm up
@@ -146,13 +149,13 @@ def main() -> None:
                   f"{row['bytes_per_particle']:>10.0f}", flush=True)
     if args.run_count > 0:
         print(f"# whole run: dambreak_channel, SPH defaults, {args.run_end:g} s simulated, outputs written; "
-              "particle-steps/s of the time loop over the step figure at 1e4 particles")
+              "particle-steps/s of the time loop over the step figure nearest in N")
         for threads in sorted(set(args.threads)):
             out = subprocess.run([sys.executable, __file__, "--run", str(args.run_count), str(threads),
                                   "--run-end", str(args.run_end)], capture_output=True, text=True, check=True)
             row = json.loads(out.stdout.strip().splitlines()[-1])
-            steps = [r for r in rows if r["threads"] == threads]
-            near = min(steps, key=lambda r: abs(r["N"] - 1e4)) if steps else None
+            steps = [r for r in rows if r.get("threads") == threads]
+            near = min(steps, key=lambda r: abs(r["N"] - args.run_count)) if steps else None
             row["over_step_figure"] = row["particle_steps_per_second"] / near["particle_steps_per_second"] \
                 if near else None
             rows.append({"whole_run": row})
