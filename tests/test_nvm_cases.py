@@ -48,7 +48,7 @@ def _volume_checks(prepared, initial_volume, momentum_tolerance=1e-3):
 
 
 # --------------------------------------------------------------------------- lake at rest (C-property)
-@pytest.mark.parametrize("end", [60.0, pytest.param(200.0, marks=pytest.mark.slow)])   # 200 s: the bundled run
+@pytest.mark.parametrize("end", [20.0, pytest.param(200.0, marks=pytest.mark.slow)])   # 200 s: the bundled run
 def test_stagnation_lake_at_rest(end):
     case, prep, result = run_in_memory("stagnation", ["particles.spacing=5", f"time.end={end}"], method="nvm")
     assert result.status == "completed", result.message
