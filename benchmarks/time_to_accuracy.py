@@ -46,7 +46,7 @@ VARIANTS = {"sph+muscl": ("sph", ["sph.reconstruction=muscl", "sph.viscosity=rie
                                   "sph.kernel=cubic_spline"]),
             "sph+area": ("sph", ["sph.initial_mass=area", "sph.seeding=lattice"]),
             "sph+switch": ("sph", ["sph.viscosity_switch=0.02"]),
-            "nvm+norelax": ("nvm", ["nvm.relax=0"])}
+            "nvm+relax": ("nvm", ["nvm.relax=1"])}
 
 
 def run_ours(case: dict, code: str, count: int, workdir: Path) -> dict:

@@ -293,11 +293,11 @@ def test_node_forces_miss_the_odd_even_mode_that_the_relaxation_damps(tmp_path):
 
 
 def test_relaxation_removes_the_sharp_dam_break_wiggles():
-    """Sharp dam (no ramp) at 3 000 nodes, Stoker: the relaxation (default) takes the total variation
+    """Sharp dam (no ramp) at 3 000 nodes, Stoker: the relaxation (nvm.relax: 1) takes the total variation
     on the axis from 1.034 to 0.786 (exact 0.75: no wiggles left) and E1 from 0.0668 to 0.0564
     (10 000 nodes: 0.041 -> 0.034, TV 1.034 -> 0.807)."""
     figures = {}
-    for name, sets in (("plain", ["nvm.relax=0"]), ("relaxed", [])):
+    for name, sets in (("plain", ["nvm.relax=0"]), ("relaxed", ["nvm.relax=1"])):
         case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "initial.depth.ramp=0",
                                                                 "time.output_interval=30", *sets])
         assert result.status == "completed", result.message
@@ -334,7 +334,7 @@ def test_relaxation_removes_the_cylinder_ring_ripple():
     disturbance to the variation without the relaxation, 0 with it (10 000 nodes, t = 5 s:
     perturbation L1 0.58 -> 0.54)."""
     wiggles = {}
-    for name, sets in (("plain", ["nvm.relax=0"]), ("relaxed", [])):
+    for name, sets in (("plain", ["nvm.relax=0"]), ("relaxed", ["nvm.relax=1"])):
         case, prep, result = run_in_memory("cylindrical", ["particles.count=4000", "time.end=3",
                                                            "time.output_interval=3", *sets])
         assert result.status == "completed", result.message

@@ -19,10 +19,10 @@ class NVMParameters:
     alpha_expansion: float = option_number(1.0, minimum=0, help="... where they recede (the source: = alpha)")
     viscosity: str = option_choice("muscl", ("rusanov", "muscl"),
                                    help="muscl (receding jumps of limited reconstructions) | rusanov (node jumps)")
-    relax: float = option_number(1.0, minimum=0, maximum=2.0,
+    relax: float = option_number(0.0, minimum=0, maximum=2.0,
                                  help="compatible: mass-cell vertices drift with the pressure of the cells' "
                                       "limited reconstructions at them, relax f~_v / (c h spacing), damping "
-                                      "the odd-even depth mode (0: off; off at wet and open edges)")
+                                      "the odd-even depth mode (0: off, the default; off at wet and open edges)")
     eps: float = option_number(0.01, exclusive_minimum=0, maximum=1.0,
                                help="regularisation of 1/|x_I - x_J|, relative to the spacing")
     interpolation: str = option_choice("laplace", ("laplace", "sibson"), help="natural-neighbour weights")

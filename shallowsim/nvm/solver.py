@@ -32,7 +32,7 @@ Each evaluation:
    `viscosity: muscl` (default) the receding jumps are those of limited reconstructions.
 
    The compatible force is a two-cell-wide central difference: an odd-even depth pattern (row to
-   row, ring to ring) gives the nodes no force and would stay. With `relax` (default 1) the mass
+   row, ring to ring) gives the nodes no force and would stay. With `relax` (an option, 1) the mass
    cells' vertices also drift, between evaluations, with the pressure of the cells' limited linear
    reconstructions at them (forces.vertex_relaxation): zero where the surface is linear or flat (a
    lake at rest), a limited mass diffusion where neighbouring cells disagree.
