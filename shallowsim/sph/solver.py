@@ -271,13 +271,23 @@ class SPHSolver(Method):
         return self.dim, self.kind, self.support, self.shift, self.norm
 
     def _with_ghosts(self, state, velocity, reach):
-        """Positions, velocities and source index of the real particles followed by their ghosts."""
-        gpos, gvel, gsrc = walls.mirror_particles(self.domain, state.position, velocity, reach)
+        """Positions, velocities and source index of the real particles followed by their ghosts.
+
+        Keeps the ghosts' reflections (`_mirrored`), so vectors and tensors of the same evaluation
+        are carried to the same ghosts without mirroring the particles again.
+        """
+        gpos, self._reflection, gsrc = walls.ghosts(self.domain, state.position, reach)
+        self._ghost_source = gsrc
         self.n_ghosts = len(gsrc)
         source = np.concatenate([np.arange(state.n), gsrc])
         if len(gsrc) == 0:
             return state.position, velocity, source
-        return np.concatenate([state.position, gpos]), np.concatenate([velocity, gvel]), source
+        return np.concatenate([state.position, gpos]), self._mirrored(velocity), source
+
+    def _mirrored(self, vectors):
+        """(n, 2) vectors of the real particles followed by their ghosts' mirrors (the last `_with_ghosts`)."""
+        ghost_vectors = walls.reflect_vectors(self._reflection, vectors[self._ghost_source])
+        return np.concatenate([vectors, ghost_vectors])
 
     def _ghost_reach(self, state, l_search) -> float:
         """Distance from the walls within which particles need mirrors.
@@ -295,7 +305,6 @@ class SPHSolver(Method):
         smoothing_length = state.arrays["smoothing_length"]
         l_search = margin * smoothing_length
         reach = self._ghost_reach(state, l_search)
-        self._reach = reach
         pos, vel, source = self._with_ghosts(state, velocity, reach)
         typical = float(np.median(l_search)) if self.variable else float(l_search[0])
         # cells of half the typical support: a query visits less area beyond its disc than with whole ones
@@ -392,21 +401,12 @@ class SPHSolver(Method):
                                 work.offsets, work.nbr, *self._kernel_args(), self.limit_gradient, grad)
         if self.n_ghosts == 0:
             return grad
+        ghost = ~work.is_real
         real = np.empty((state.n, 2, 2))
         real[work.source[work.is_real]] = grad[work.is_real]
-        reflection = self._ghost_reflections(state)[work.order]
-        return np.ascontiguousarray(np.einsum("kab,kbc,kcd->kad", reflection, real[work.source], reflection))
-
-    def _ghost_reflections(self, state) -> np.ndarray:
-        """(n + ghosts, 2, 2): identity for the particles, each ghost's reflection (a unit vector's mirror)."""
-        out = np.empty((state.n + self.n_ghosts, 2, 2))
-        out[:state.n] = np.eye(2)
-        for axis in range(2):
-            unit = np.zeros((state.n, 2))
-            unit[:, axis] = 1.0
-            _, mirrored, _ = self._with_ghosts(state, unit, self._reach)
-            out[state.n:, :, axis] = mirrored[state.n:]
-        return out
+        reflection = self._reflection[work.order[ghost] - state.n]
+        grad[ghost] = reflection @ real[work.source[ghost]] @ reflection
+        return grad
 
     def _shepard(self, state, work: _Work):
         """Shepard factor and its gradient for real particles; ghosts take their source's, mirrored."""
@@ -420,9 +420,8 @@ class SPHSolver(Method):
         gc_real = np.empty((state.n, 2))
         c_real[owner] = corr[work.is_real]
         gc_real[owner] = grad_corr[work.is_real]
-        # mirror grad C like a velocity: the same reach gives the ghosts in the same order
-        _, gc_all, _ = self._with_ghosts(state, gc_real, self._reach)
-        return c_real[work.source], np.ascontiguousarray(gc_all[work.order])
+        # mirror grad C like a velocity
+        return c_real[work.source], np.ascontiguousarray(self._mirrored(gc_real)[work.order])
 
     def stable_dt(self, state, cfl: float) -> float:
         """dt = CFL min_i l_i / max_i (c_i + |u_i|): the CFL on the smoothing length (SPEC §4)."""
@@ -503,7 +502,7 @@ class SPHSolver(Method):
         """Velocity at arbitrary points, Shepard-interpolated like the depth (ghosts mirror it at walls)."""
         points = np.ascontiguousarray(points, dtype=float)
         work, order, pos, offsets, nbr = self._sampling(state, points)
-        _, mirrored, _ = self._with_ghosts(state, state.velocity, self._reach)   # same ghosts, same order
+        mirrored = self._mirrored(state.velocity)   # the ghosts of the last evaluation
         out = np.empty((len(points), 2))
         pairs.sample_values(points, pos, work.mass[order], work.depth[order], work.smoothing[order],
                             np.ascontiguousarray(mirrored[work.order][order]), offsets, nbr, *self._kernel_args(), out)

@@ -14,16 +14,30 @@ from ..geometry import Domain
 def mirror_particles(domain: Domain, position: np.ndarray, velocity: np.ndarray, radius: float):
     """Ghost particles mirroring the fluid across every wall within `radius` (slip walls, SPEC §2).
 
+    Returns (positions, velocities, index of the source particle); see `ghosts` for which
+    particles are mirrored. The normal velocity is reversed, the tangential one kept.
+    """
+    gp, reflection, src = ghosts(domain, position, radius)
+    return gp, reflect_vectors(reflection, velocity[src]), src
+
+
+def reflect_vectors(reflection: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """(k, 2) vectors carried over to their ghosts by the ghosts' (k, 2, 2) reflections."""
+    return np.einsum("kab,kb->ka", reflection, vectors)
+
+
+def ghosts(domain: Domain, position: np.ndarray, radius: float):
+    """Ghost positions, their (k, 2, 2) reflections (a vector's mirror is R v, a tensor's R G R) and
+    the index of the particle each mirrors.
+
     Each wall reflects the particles closer than `radius` to it; at a convex corner
     the ghosts of one wall are reflected once more across the other wall, which
     tiles the corner exactly for right angles and approximately otherwise. Ghosts
-    that land inside the fluid (re-entrant corners) are discarded. The normal
-    velocity is reversed, the tangential one kept. Returns (positions, velocities,
-    index of the source particle).
+    that land inside the fluid (re-entrant corners) are discarded.
     """
     if domain.dim == 1:
-        return _mirror_1d(domain, position, velocity, radius)
-    ghosts_p, ghosts_v, ghosts_src = [], [], []
+        return _ghosts_1d(domain, position, radius)
+    ghosts_p, ghosts_r, ghosts_src = [], [], []
     per_edge = []
     edges = domain.edges()
     for k, (p0, p1, n) in enumerate(edges):
@@ -31,9 +45,10 @@ def mirror_particles(domain: Domain, position: np.ndarray, velocity: np.ndarray,
             per_edge.append(None)
             continue
         sel = _near_segment(position, p0, p1, n, radius)
-        gp, gv = _reflect(position[sel], velocity[sel], p0, n)
-        per_edge.append((gp, gv, sel))
-        ghosts_p.append(gp), ghosts_v.append(gv), ghosts_src.append(sel)
+        gp = _reflect(position[sel], p0, n)
+        mirror = np.broadcast_to(_householder(n), (len(sel), 2, 2))
+        per_edge.append((gp, mirror, sel))
+        ghosts_p.append(gp), ghosts_r.append(mirror), ghosts_src.append(sel)
     m = len(edges)
     for k in range(m):  # corner between edge k-1 and edge k
         prev, cur = (k - 1) % m, k
@@ -43,22 +58,24 @@ def mirror_particles(domain: Domain, position: np.ndarray, velocity: np.ndarray,
         t_cur = edges[cur][1] - edges[cur][0]
         if t_prev[0] * t_cur[1] - t_prev[1] * t_cur[0] <= 0:  # reflex or straight vertex
             continue
-        gp, gv, src = per_edge[prev]
+        gp, mirror, src = per_edge[prev]
         p0, _, n = edges[cur]
         dist = (gp - p0) @ n
         sel = (dist >= 0) & (dist < radius)
         if np.any(sel):
-            gp2, gv2 = _reflect(gp[sel], gv[sel], p0, n)
-            ghosts_p.append(gp2), ghosts_v.append(gv2), ghosts_src.append(src[sel])
+            ghosts_p.append(_reflect(gp[sel], p0, n))
+            ghosts_r.append(_householder(n) @ mirror[sel])
+            ghosts_src.append(src[sel])
     if not ghosts_p:
-        return np.empty((0, 2)), np.empty((0, 2)), np.empty(0, dtype=np.int64)
+        return np.empty((0, 2)), np.empty((0, 2, 2)), np.empty(0, dtype=np.int64)
     gp = np.concatenate(ghosts_p)
-    gv = np.concatenate(ghosts_v)
+    reflection = np.concatenate(ghosts_r)
     src = np.concatenate(ghosts_src).astype(np.int64)
     outside = ~domain.contains(gp)
-    return gp[outside], gv[outside], src[outside]
+    return gp[outside], reflection[outside], src[outside]
 
-def _mirror_1d(domain: Domain, position, velocity, radius):
+
+def _ghosts_1d(domain: Domain, position, radius):
     a, b = domain.vertices[0, 0], domain.vertices[1, 0]
     x = position[:, 0]
     parts = []
@@ -68,13 +85,17 @@ def _mirror_1d(domain: Domain, position, velocity, radius):
         src = np.nonzero(sel)[0]
         gp = position[src].copy()
         gp[:, 0] = 2.0 * wall - gp[:, 0]
-        gv = velocity[src].copy()
-        gv[:, 0] = -gv[:, 0]
-        parts.append((gp, gv, src))
+        parts.append((gp, src))
     if not parts:
-        return np.empty((0, 2)), np.empty((0, 2)), np.empty(0, dtype=np.int64)
-    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-            np.concatenate([p[2] for p in parts]).astype(np.int64))
+        return np.empty((0, 2)), np.empty((0, 2, 2)), np.empty(0, dtype=np.int64)
+    src = np.concatenate([p[1] for p in parts]).astype(np.int64)
+    reflection = np.broadcast_to(np.diag([-1.0, 1.0]), (len(src), 2, 2)).copy()
+    return np.concatenate([p[0] for p in parts]), reflection, src
+
+
+def _householder(n):
+    """The reflection across a line of unit normal n: I - 2 n n^T."""
+    return np.eye(2) - 2.0 * np.outer(n, n)
 
 
 def _near_segment(position, p0, p1, n, radius):
@@ -88,9 +109,6 @@ def _near_segment(position, p0, p1, n, radius):
     return np.nonzero(sel)[0]
 
 
-def _reflect(position, velocity, p0, n):
+def _reflect(position, p0, n):
     dist = (position - p0) @ n
-    gp = position - 2.0 * dist[:, None] * n
-    vn = velocity @ n
-    gv = velocity - 2.0 * vn[:, None] * n
-    return gp, gv
+    return position - 2.0 * dist[:, None] * n
