@@ -150,3 +150,20 @@ def test_exp_neg_accuracy():
     ref = np.array([math.exp(-v) for v in s])
     assert np.max(np.abs(got / ref - 1.0)) <= 1e-10
     assert K.exp_neg(0.0) == 1.0
+
+
+@pytest.mark.parametrize("name,kappa", CASES)
+@pytest.mark.parametrize("dim", [1, 2])
+def test_branch_free_form_matches_the_kernel(name, kappa, dim):
+    """kernel_f_qdf (the summation's vectorised loop) gives f and q f' of kernel_q2 to round-off, zero at
+    and beyond the support, including q = 0 and the cubic spline's knot at q = 1."""
+    kind = K.KERNELS[name]
+    sup, sh = K.support(kind, kappa), K.shift(kind, kappa)
+    q = np.concatenate([np.linspace(0.0, sup + 1.0, 2001), [1.0, sup, sup * (1 - 1e-12), 5.5]])
+    for qk in q:
+        f, g_over_q = K.kernel_q2(kind, qk * qk, dim, sup, sh)
+        f2, q_df = K.kernel_f_qdf(kind, qk * qk, dim, sup, sh)
+        assert f2 == pytest.approx(f, rel=1e-12, abs=1e-14)
+        assert q_df == pytest.approx(qk * qk * g_over_q, rel=1e-12, abs=1e-14)
+        if qk >= sup:
+            assert f2 == 0.0 and q_df == 0.0

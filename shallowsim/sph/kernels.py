@@ -93,6 +93,27 @@ def kernel_q2(kind, q2, dim, support, shift):
     return t3 * t * (2.0 * q + 1.0), -5.0 * t3
 
 
+@njit(cache=True, inline="always")
+def kernel_f_qdf(kind, q2, dim, support, shift):
+    """(f(q), q f'(q)) from q^2 without branches on q, zero outside the support: the summation's
+    inner loop, which then vectorises (see pairs._gather_sums)."""
+    if kind == GAUSSIAN or kind == GAUSSIAN_TRUNCATED:
+        inside = 1.0 if q2 < support * support else 0.0
+        e = exp_neg(min(q2, 25.0))
+        return inside * (e - shift), inside * (-2.0 * q2 * e)
+    q = math.sqrt(q2)
+    if kind == CUBIC_SPLINE:   # 0.25 (2 - q)+^3 - (1 - q)+^3
+        outer = max(2.0 - q, 0.0)
+        inner = max(1.0 - q, 0.0)
+        return (0.25 * outer * outer * outer - inner * inner * inner,
+                q * (3.0 * inner * inner - 0.75 * outer * outer))
+    t = max(1.0 - 0.5 * q, 0.0)
+    if dim == 1:
+        return t * t * t * (1.5 * q + 1.0), -3.0 * t * t * q2
+    t3 = t * t * t
+    return t3 * t * (2.0 * q + 1.0), -5.0 * t3 * q2
+
+
 def kernel_values(kind: int, r: np.ndarray, l: float, dim: int, kappa: float = 2.0):
     """W(r, l) and dW/dr for an array of distances, through the compiled kernel (for tests)."""
     norm = normalisation(kind, dim, kappa)
