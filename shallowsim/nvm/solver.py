@@ -75,6 +75,10 @@ from .parameters import NVMParameters
 from .seeding import seed_nodes
 from .wetedge import first_mass_cells, remap_wet_edge
 
+# the vertices' natural-neighbour weights are computed again once a node has moved this many spacings
+# (they were a third of a 10k channel run's time; every step -> about every 4th: E1 0.0410 -> 0.0406)
+WEIGHTS_REFRESH = 0.25
+
 
 class NVMSolver(Method):
     name = "nvm"
@@ -99,8 +103,10 @@ class NVMSolver(Method):
         self.cells: geo.VoronoiCells | None = None
         self.mass: MassCells | None = None
         self.vertex_weights = None
+        self._weights_basis = None   # (mass cells, node positions) the vertex weights were computed for
         self.wet_edge = False       # dry land in the domain: the mass cells end at a wet edge
-        self.counts = {"remaps": 0, "triangulations": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0}
+        self.counts = {"remaps": 0, "triangulations": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0,
+                       "vertex_weights": 0}
         self._prev_position = None
         self._relaxation = None     # (mass cells, time, vertex velocity) of the last evaluation (nvm.relax)
 
@@ -180,6 +186,17 @@ class NVMSolver(Method):
             self.counts["qhull_rebuilds"] += int(rebuilt)
         self.cells = geo.voronoi_cells(self.tri, self.packed, self.spacing)
 
+    def _weights_stale(self, state, mass) -> bool:
+        """Whether the vertices' interpolation weights need computing again: new mass cells, or a node
+        moved more than WEIGHTS_REFRESH spacings since they were computed. Between refreshes the cells
+        follow the nodes by the same partition of unity, and the vertex forces go back to the nodes by
+        the weights that moved the vertices (the compatible form's balance of work)."""
+        basis = self._weights_basis
+        if basis is None or basis[0] is not mass or basis[1].shape != state.position.shape:
+            return True
+        moved = np.max(np.abs(state.position - basis[1])) if state.n else 0.0
+        return moved > WEIGHTS_REFRESH * self.spacing
+
     def _start_triangles(self, nodes: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.maximum(self.tri.node_tri[nodes], 0))
 
@@ -196,8 +213,13 @@ class NVMSolver(Method):
             state.volume[buffered] = state.depth[buffered] * areas[buffered]
         mass = self.mass
         if mass.free is None or not np.any(mass.free):
-            self.vertex_weights = weights(self.tri, mass.vertices, self._start_triangles(mass.hint_node), self.mode)
+            if self._weights_stale(state, mass):
+                self.vertex_weights = weights(self.tri, mass.vertices, self._start_triangles(mass.hint_node),
+                                              self.mode)
+                self._weights_basis = (mass, state.position.copy())
+                self.counts["vertex_weights"] += 1
             return
+        self._weights_basis = None   # at a wet edge the free vertices follow their owners: every step
         parts, by_owners = [mass.free_weights], mass.free
         inflow = self._inflow_buffer_nodes(state)
         if np.any(inflow):
@@ -349,6 +371,7 @@ class NVMSolver(Method):
         if change is None:
             return False
         keep, renumber, volume, merges, splits = change
+        self._weights_basis = None   # the nodes are renumbered
         old_mass = self.mass
         old_mass.poly_owner = renumber[old_mass.poly_owner]   # the old cells, owned by the surviving nodes
         self.counts["merges"] += merges
@@ -367,6 +390,7 @@ class NVMSolver(Method):
         change = self.buffers.exchange(state.position, state.volume, state.arrays["frame_of"])
         if change is None:
             return False
+        self._weights_basis = None   # nodes in and out: renumbered
         self.mass, rebuilt = self.buffers.apply(change, state, self.mass, self.domain, self.bed_field)
         if rebuilt:
             self._change_nodes(change.keep, state.position[np.count_nonzero(change.keep):])
