@@ -1103,3 +1103,36 @@ def test_remap_with_a_gradient_is_exact_for_a_linear_depth(name):
     assert np.max(np.abs(second - exact) / exact) <= 1e-9
     assert np.max(np.abs(first - exact) / exact) >= 1e-5
 
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_circumcentre_walk_gives_the_clipped_cells(name):
+    """The cells found by walking each interior node's triangles (their circumcentres) are the clipped
+    ones: the same area to round-off, and the same neighbour across every edge longer than 1e-9 spacings
+    (a square lattice's cocircular nodes give zero-length edges, which either form may list); cells at
+    the walls, and all of them in non-convex domains, are clipped by both."""
+    m = mesh(name)
+    walked = geo.voronoi_cells(m.tri, m.packed, m.spacing)
+    clipped = geo.voronoi_cells(m.tri, m.packed, m.spacing, walk=False)
+    np.testing.assert_allclose(walked.area, clipped.area, rtol=1e-9, atol=1e-12 * m.spacing ** 2)
+    assert np.array_equal(np.diff(walked.poly_start), np.diff(clipped.poly_start))
+
+    def across(cells, node):
+        out = set()
+        for pts, labels in cells.polygons(node):
+            length = np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1)
+            out |= {int(lab) for lab, d in zip(labels, length) if d > 1e-9 * m.spacing}
+        return out
+
+    assert all(across(walked, i) == across(clipped, i) for i in range(m.tri.n))
+
+    xy, _, nv = m.packed
+    if len(nv) == 1 and name != "collinear_walls":   # convex, with interior nodes: the comparison above
+        # was not between two clips (a third of the nodes of the thin channel, most of the others)
+        scratch = np.empty((2, geo.CELL_SLOTS))
+        labels = np.empty(geo.CELL_SLOTS, dtype=np.int64)
+        walked_nodes = sum(geo._circumcentre_cell(i, m.tri.node_tri, m.tri.simplices, m.tri.neighbors,
+                                                  m.tri.circumcentre, xy, nv[0], 1e-6 * m.spacing,
+                                                  1e-14 * m.spacing ** 2, scratch[0], scratch[1], labels) > 0
+                           for i in range(m.tri.n))
+        assert walked_nodes >= (0.3 if name == "collinear_rows" else 0.5) * m.tri.n

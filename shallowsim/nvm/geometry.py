@@ -13,6 +13,7 @@ of I's neighbours J; every cell edge carries a label saying what lies across it:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -1118,13 +1119,60 @@ def _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, ou
     return npoly
 
 
+@njit(cache=True, inline="always")
+def _circumcentre_cell(i, node_tri, simp, nbr, centre, piece_xy, n_piece, margin, tol_area, out_x, out_y, out_l):
+    """Node i's Voronoi cell as the circumcentres of its triangles, walked counter-clockwise round it: its
+    vertex count, or -1 when it is not that simple (i on the triangulation's boundary, a circumcentre not
+    `margin` inside the convex domain, more vertices than out_* hold, a polygon that is not convex):
+    then the cell is clipped.
+
+    The edge from the circumcentre of triangle (i, p, q) to the next one's is the bisector of i and q:
+    q is its label, as the clipped cells write it. Most nodes' cells are found this way, without
+    clipping the domain by every neighbour's bisector."""
+    t0 = node_tri[i]
+    if t0 < 0:
+        return -1
+    t = t0
+    m = 0
+    while True:
+        if m >= out_x.shape[0]:
+            return -1
+        a = 0 if simp[t, 0] == i else (1 if simp[t, 1] == i else 2)
+        cx, cy = centre[t, 0], centre[t, 1]
+        for k in range(n_piece):
+            k1 = k + 1 if k + 1 < n_piece else 0
+            ex, ey = piece_xy[0, k1, 0] - piece_xy[0, k, 0], piece_xy[0, k1, 1] - piece_xy[0, k, 1]
+            cross = ex * (cy - piece_xy[0, k, 1]) - ey * (cx - piece_xy[0, k, 0])
+            if cross <= margin * math.sqrt(ex * ex + ey * ey):
+                return -1
+        out_x[m], out_y[m], out_l[m] = cx, cy, simp[t, (a + 2) % 3]
+        m += 1
+        t = nbr[t, (a + 1) % 3]
+        if t < 0:
+            return -1
+        if t == t0:
+            break
+    area = 0.0
+    for k in range(m):
+        k1 = k + 1 if k + 1 < m else 0
+        k2 = k1 + 1 if k1 + 1 < m else 0
+        area += out_x[k] * out_y[k1] - out_x[k1] * out_y[k]
+        # convex (left turns, or straight where cocircular nodes meet): else the triangles are not
+        # Delaunay there to round-off and their circumcentres fold; the clip is always convex
+        turn = ((out_x[k1] - out_x[k]) * (out_y[k2] - out_y[k1])
+                - (out_y[k1] - out_y[k]) * (out_x[k2] - out_x[k1]))
+        if turn < -tol_area:
+            return -1
+    return m if 0.5 * area > tol_area else -1
+
+
 CELL_SLOTS = 16       # cell vertices kept per node in the single pass (more, or several pieces: recomputed)
 CELL_BLOCK = 8192     # nodes per block of the single pass (bounds its scratch memory)
 
 
 @njit(cache=True, parallel=True)
-def _cells_block(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area, lo, hi, n_vert, slot_x,
-                 slot_y, slot_l):
+def _cells_block(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, piece_xy, piece_lab, piece_nv, tol_area,
+                 margin, lo, hi, n_vert, slot_x, slot_y, slot_l):
     """The cells of nodes lo..hi - 1 into the slots: n_vert[i - lo] their vertex count (one polygon), 0 for no
     cell, -1 when the cell does not fit (several polygons, or more vertices than slots)."""
     chunk = 64
@@ -1140,6 +1188,12 @@ def _cells_block(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_a
         by = np.empty(MAXV)
         bl = np.empty(MAXV, dtype=np.int64)
         for i in range(lo + c * chunk, min(hi, lo + (c + 1) * chunk)):
+            if piece_nv.shape[0] == 1:
+                m = _circumcentre_cell(i, node_tri, simp, nbr, centre, piece_xy, piece_nv[0], margin, tol_area,
+                                       slot_x[i - lo], slot_y[i - lo], slot_l[i - lo])
+                if m > 0:
+                    n_vert[i - lo] = m
+                    continue
             k = _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, out_y, out_l, out_nv,
                       tol_area, ax, ay, al, bx, by, bl)
             if k == 0:
@@ -1153,7 +1207,7 @@ def _cells_block(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_a
 
 
 @njit(cache=True)
-def _cells(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area):
+def _cells(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, piece_xy, piece_lab, piece_nv, tol_area, margin):
     """All cells, each computed once (block by block into fixed slots, then packed): flat polygons with
     their owner node."""
     n = points.shape[0]
@@ -1178,8 +1232,8 @@ def _cells(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area):
     n_poly, at = 0, 0
     for lo in range(0, n, block):
         hi = min(n, lo + block)
-        _cells_block(points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, tol_area, lo, hi, n_vert, slot_x,
-                     slot_y, slot_l)
+        _cells_block(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, piece_xy, piece_lab, piece_nv, tol_area,
+                     margin, lo, hi, n_vert, slot_x, slot_y, slot_l)
         for i in range(lo, hi):
             m = n_vert[i - lo]
             k = 1 if m > 0 else 0
@@ -1253,10 +1307,13 @@ def pieces_arrays(pieces):
     return xy, lab, nv
 
 
-def voronoi_cells(tri: Triangulation, pieces_packed, spacing: float) -> VoronoiCells:
+def voronoi_cells(tri: Triangulation, pieces_packed, spacing: float, walk: bool = True) -> VoronoiCells:
+    """The nodes' Voronoi cells clipped to the domain; `walk: False` clips every cell (the reference the
+    circumcentre walk is tested against)."""
     xy, lab, nv = pieces_packed
-    poly_start, owner, poly_vert, vx, vy, vl = _cells(tri.points, tri.nbr_offsets, tri.nbrs, xy, lab, nv,
-                                                      1e-14 * spacing * spacing)
+    poly_start, owner, poly_vert, vx, vy, vl = _cells(tri.points, tri.nbr_offsets, tri.nbrs, tri.node_tri,
+                                                      tri.simplices, tri.neighbors, tri.circumcentre, xy, lab, nv,
+                                                      1e-14 * spacing * spacing, 1e-6 * spacing if walk else np.inf)
     area = _areas(poly_start, poly_vert, vx, vy)
     return VoronoiCells(poly_start, owner, poly_vert, vx, vy, vl, area)
 
