@@ -1131,8 +1131,9 @@ def test_circumcentre_walk_gives_the_clipped_cells(name):
         # was not between two clips (a third of the nodes of the thin channel, most of the others)
         scratch = np.empty((2, geo.CELL_SLOTS))
         labels = np.empty(geo.CELL_SLOTS, dtype=np.int64)
+        inside = geo._inside_convex(m.tri.circumcentre, xy, nv[0], 1e-6 * m.spacing)
         walked_nodes = sum(geo._circumcentre_cell(i, m.tri.node_tri, m.tri.simplices, m.tri.neighbors,
-                                                  m.tri.circumcentre, xy, nv[0], 1e-6 * m.spacing,
-                                                  1e-14 * m.spacing ** 2, scratch[0], scratch[1], labels) > 0
+                                                  m.tri.circumcentre, inside, 1e-14 * m.spacing ** 2,
+                                                  scratch[0], scratch[1], labels) > 0
                            for i in range(m.tri.n))
         assert walked_nodes >= (0.3 if name == "collinear_rows" else 0.5) * m.tri.n

@@ -1119,8 +1119,23 @@ def _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, ou
     return npoly
 
 
+@njit(cache=True)
+def _inside_convex(points, piece_xy, n_piece, margin):
+    """Whether each point lies more than `margin` inside the convex piece 0 (counter-clockwise)."""
+    out = np.ones(points.shape[0], dtype=np.bool_)
+    for k in range(n_piece):
+        k1 = k + 1 if k + 1 < n_piece else 0
+        x0, y0 = piece_xy[0, k, 0], piece_xy[0, k, 1]
+        ex, ey = piece_xy[0, k1, 0] - x0, piece_xy[0, k1, 1] - y0
+        limit = margin * math.sqrt(ex * ex + ey * ey)
+        for t in range(points.shape[0]):
+            if ex * (points[t, 1] - y0) - ey * (points[t, 0] - x0) <= limit:
+                out[t] = False
+    return out
+
+
 @njit(cache=True, inline="always")
-def _circumcentre_cell(i, node_tri, simp, nbr, centre, piece_xy, n_piece, margin, tol_area, out_x, out_y, out_l):
+def _circumcentre_cell(i, node_tri, simp, nbr, centre, inside, tol_area, out_x, out_y, out_l):
     """Node i's Voronoi cell as the circumcentres of its triangles, walked counter-clockwise round it: its
     vertex count, or -1 when it is not that simple (i on the triangulation's boundary, a circumcentre not
     `margin` inside the convex domain, more vertices than out_* hold, a polygon that is not convex):
@@ -1138,14 +1153,9 @@ def _circumcentre_cell(i, node_tri, simp, nbr, centre, piece_xy, n_piece, margin
         if m >= out_x.shape[0]:
             return -1
         a = 0 if simp[t, 0] == i else (1 if simp[t, 1] == i else 2)
-        cx, cy = centre[t, 0], centre[t, 1]
-        for k in range(n_piece):
-            k1 = k + 1 if k + 1 < n_piece else 0
-            ex, ey = piece_xy[0, k1, 0] - piece_xy[0, k, 0], piece_xy[0, k1, 1] - piece_xy[0, k, 1]
-            cross = ex * (cy - piece_xy[0, k, 1]) - ey * (cx - piece_xy[0, k, 0])
-            if cross <= margin * math.sqrt(ex * ex + ey * ey):
-                return -1
-        out_x[m], out_y[m], out_l[m] = cx, cy, simp[t, (a + 2) % 3]
+        if not inside[t]:
+            return -1
+        out_x[m], out_y[m], out_l[m] = centre[t, 0], centre[t, 1], simp[t, (a + 2) % 3]
         m += 1
         t = nbr[t, (a + 1) % 3]
         if t < 0:
@@ -1171,8 +1181,8 @@ CELL_BLOCK = 8192     # nodes per block of the single pass (bounds its scratch m
 
 
 @njit(cache=True, parallel=True)
-def _cells_block(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, piece_xy, piece_lab, piece_nv, tol_area,
-                 margin, lo, hi, n_vert, slot_x, slot_y, slot_l):
+def _cells_block(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, inside, piece_xy, piece_lab, piece_nv,
+                 tol_area, lo, hi, n_vert, slot_x, slot_y, slot_l):
     """The cells of nodes lo..hi - 1 into the slots: n_vert[i - lo] their vertex count (one polygon), 0 for no
     cell, -1 when the cell does not fit (several polygons, or more vertices than slots)."""
     chunk = 64
@@ -1189,7 +1199,7 @@ def _cells_block(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, piece_x
         bl = np.empty(MAXV, dtype=np.int64)
         for i in range(lo + c * chunk, min(hi, lo + (c + 1) * chunk)):
             if piece_nv.shape[0] == 1:
-                m = _circumcentre_cell(i, node_tri, simp, nbr, centre, piece_xy, piece_nv[0], margin, tol_area,
+                m = _circumcentre_cell(i, node_tri, simp, nbr, centre, inside, tol_area,
                                        slot_x[i - lo], slot_y[i - lo], slot_l[i - lo])
                 if m > 0:
                     n_vert[i - lo] = m
@@ -1230,10 +1240,13 @@ def _cells(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, piece_xy, pie
     ax, ay, al = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV, dtype=np.int64)
     bx, by, bl = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV, dtype=np.int64)
     n_poly, at = 0, 0
+    # the triangles whose circumcentre is well inside a convex domain (each is met from its three nodes)
+    inside = _inside_convex(centre, piece_xy, piece_nv[0], margin) if piece_nv.shape[0] == 1 else \
+        np.zeros(centre.shape[0], dtype=np.bool_)
     for lo in range(0, n, block):
         hi = min(n, lo + block)
-        _cells_block(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, piece_xy, piece_lab, piece_nv, tol_area,
-                     margin, lo, hi, n_vert, slot_x, slot_y, slot_l)
+        _cells_block(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, inside, piece_xy, piece_lab, piece_nv,
+                     tol_area, lo, hi, n_vert, slot_x, slot_y, slot_l)
         for i in range(lo, hi):
             m = n_vert[i - lo]
             k = 1 if m > 0 else 0
