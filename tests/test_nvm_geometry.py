@@ -1137,3 +1137,27 @@ def test_circumcentre_walk_gives_the_clipped_cells(name):
                                                   scratch[0], scratch[1], labels) > 0
                            for i in range(m.tri.n))
         assert walked_nodes >= (0.3 if name == "collinear_rows" else 0.5) * m.tri.n
+
+
+def test_convex_shortcut_of_the_distortion_check_never_passes_a_crossed_polygon():
+    """masscells._convex lets the distortion check skip its O(k^2) crossing test: it must call no
+    self-intersecting polygon convex (stars {k/2} turn left all the way round), and call convex ones so."""
+    from shallowsim.nvm.masscells import _convex, _self_intersecting
+    rng = np.random.default_rng(1)
+    convex_seen = 0
+    for trial in range(3000):
+        k = int(rng.integers(3, 9))
+        kind = trial % 3
+        if kind == 0:      # stars, slightly irregular
+            angle = 4 * np.pi * np.arange(k) / k + rng.normal(0, 0.05, k)
+        else:              # convex (on a circle), or anything
+            angle = np.sort(rng.random(k) * 2 * np.pi) if kind == 1 else rng.random(k) * 2 * np.pi
+        radius = 1.0 + (0.5 * rng.random(k) if kind == 2 else 0.0)
+        vertices = np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
+        ids = np.arange(k)
+        if _convex(ids, vertices):
+            convex_seen += 1
+            assert not _self_intersecting(ids, vertices)
+        if kind == 1:
+            assert _convex(ids, vertices)
+    assert convex_seen >= 1000

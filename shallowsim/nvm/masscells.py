@@ -408,9 +408,36 @@ def _count_bad(poly_vert, vert_index, vertices, reference_area):
     for p in prange(n):
         s, e = poly_vert[p], poly_vert[p + 1]
         a = _polygon_area(p, poly_vert, vert_index, vertices)
-        if a <= 0.05 * reference_area[p] or _self_intersecting(vert_index[s:e], vertices):
+        if a <= 0.05 * reference_area[p] or (not _convex(vert_index[s:e], vertices)
+                                             and _self_intersecting(vert_index[s:e], vertices)):
             bad += 1
     return bad
+
+
+@njit(cache=True)
+def _convex(ids, vertices):
+    """Whether the polygon is convex: no right turn, and x turns back at most twice (which rules out a
+    star that turns left all the way round twice). Most cells are: their O(k^2) test is skipped."""
+    n = ids.shape[0]
+    reversals = 0
+    last = 0.0
+    for a in range(n):
+        p0, p1, p2 = vertices[ids[a]], vertices[ids[(a + 1) % n]], vertices[ids[(a + 2) % n]]
+        if (p1[0] - p0[0]) * (p2[1] - p1[1]) - (p1[1] - p0[1]) * (p2[0] - p1[0]) < 0.0:
+            return False
+        dx = p1[0] - p0[0]
+        if dx != 0.0:
+            if last != 0.0 and (dx > 0.0) != (last > 0.0):
+                reversals += 1
+            last = dx
+    # the run of x directions is cyclic: count the turn from the last edge to the first as well
+    for a in range(n):
+        dx = vertices[ids[(a + 1) % n]][0] - vertices[ids[a]][0]
+        if dx != 0.0:
+            if (dx > 0.0) != (last > 0.0):
+                reversals += 1
+            break
+    return reversals <= 2
 
 
 @njit(cache=True)
