@@ -85,7 +85,8 @@ def vtu_count(out: Path) -> int:
 def assert_valid_series(out: Path, name: str = NAME, lock_gone: bool = True, killed: bool = False):
     """Both indexes list exactly the step files on disk; every file reads; no temporary is left. A process
     killed outright may leave the step it was writing: its temporaries, or files renamed into place
-    before the indexes were, never indexed (the next run clears them)."""
+    before the indexes were, never indexed (the next run clears them), or indexed by the PVD already
+    and not yet by the XDMF (the indexes are renamed one after the other)."""
     if not killed:
         assert not list(out.glob("*.tmp")), list(out.glob("*.tmp"))
     if lock_gone:
@@ -102,10 +103,11 @@ def assert_valid_series(out: Path, name: str = NAME, lock_gone: bool = True, kil
     if killed:   # at most the one step being committed lies on disk unindexed
         unindexed = sorted(set(vtus) - set(listed)) + sorted(set(h5s) - set(items))
         step_of = {name.rsplit("_", 1)[1].split(".")[0] for name in unindexed}
-        assert len(step_of) <= 1 and all(int(k) == len(listed) for k in step_of), unindexed
+        assert len(step_of) <= 1 and all(int(k) in (len(listed), len(items)) for k in step_of), unindexed
+        assert 0 <= len(listed) - len(items) <= 1   # the PVD is renamed into place first
         vtus, h5s = [v for v in vtus if v in listed], [h for h in h5s if h in items]
     assert listed == vtus
-    assert items == h5s and len(items) == len(listed)
+    assert items == h5s and (killed or len(items) == len(listed))
     for vtu, h5 in zip(listed, h5s):
         points = meshio.read(out / vtu).points
         with h5py.File(out / h5, "r") as f:

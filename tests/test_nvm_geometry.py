@@ -1131,8 +1131,8 @@ def test_circumcentre_walk_gives_the_clipped_cells(name):
         # was not between two clips (a third of the nodes of the thin channel, most of the others)
         scratch = np.empty((2, geo.CELL_SLOTS))
         labels = np.empty(geo.CELL_SLOTS, dtype=np.int64)
-        inside = geo._inside_convex(m.tri.circumcentre, xy, nv[0], 1e-6 * m.spacing)
-        walked_nodes = sum(geo._circumcentre_cell(i, m.tri.node_tri, m.tri.simplices, m.tri.neighbors,
+        inside = geo.inside_convex(m.tri.circumcentre, xy, nv[0], 1e-6 * m.spacing)
+        walked_nodes = sum(geo.circumcentre_cell(i, m.tri.node_tri, m.tri.simplices, m.tri.neighbors,
                                                   m.tri.circumcentre, inside, 1e-14 * m.spacing ** 2,
                                                   scratch[0], scratch[1], labels) > 0
                            for i in range(m.tri.n))
@@ -1140,9 +1140,9 @@ def test_circumcentre_walk_gives_the_clipped_cells(name):
 
 
 def test_convex_shortcut_of_the_distortion_check_never_passes_a_crossed_polygon():
-    """masscells._convex lets the distortion check skip its O(k^2) crossing test: it must call no
+    """masscells.convex_polygon lets the distortion check skip its O(k^2) crossing test: it must call no
     self-intersecting polygon convex (stars {k/2} turn left all the way round), and call convex ones so."""
-    from shallowsim.nvm.masscells import _convex, _self_intersecting
+    from shallowsim.nvm.masscells import convex_polygon, self_intersecting
     rng = np.random.default_rng(1)
     convex_seen = 0
     for trial in range(3000):
@@ -1155,9 +1155,9 @@ def test_convex_shortcut_of_the_distortion_check_never_passes_a_crossed_polygon(
         radius = 1.0 + (0.5 * rng.random(k) if kind == 2 else 0.0)
         vertices = np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
         ids = np.arange(k)
-        if _convex(ids, vertices):
+        if convex_polygon(ids, vertices):
             convex_seen += 1
-            assert not _self_intersecting(ids, vertices)
+            assert not self_intersecting(ids, vertices)
         if kind == 1:
-            assert _convex(ids, vertices)
+            assert convex_polygon(ids, vertices)
     assert convex_seen >= 1000

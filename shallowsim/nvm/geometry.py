@@ -1120,7 +1120,7 @@ def _cell(i, points, nbr_offsets, nbrs, piece_xy, piece_lab, piece_nv, out_x, ou
 
 
 @njit(cache=True)
-def _inside_convex(points, piece_xy, n_piece, margin):
+def inside_convex(points, piece_xy, n_piece, margin):
     """Whether each point lies more than `margin` inside the convex piece 0 (counter-clockwise)."""
     out = np.ones(points.shape[0], dtype=np.bool_)
     for k in range(n_piece):
@@ -1135,7 +1135,7 @@ def _inside_convex(points, piece_xy, n_piece, margin):
 
 
 @njit(cache=True, inline="always")
-def _circumcentre_cell(i, node_tri, simp, nbr, centre, inside, tol_area, out_x, out_y, out_l):
+def circumcentre_cell(i, node_tri, simp, nbr, centre, inside, tol_area, out_x, out_y, out_l):
     """Node i's Voronoi cell as the circumcentres of its triangles, walked counter-clockwise round it: its
     vertex count, or -1 when it is not that simple (i on the triangulation's boundary, a circumcentre not
     `margin` inside the convex domain, more vertices than out_* hold, a polygon that is not convex):
@@ -1199,7 +1199,7 @@ def _cells_block(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, inside,
         bl = np.empty(MAXV, dtype=np.int64)
         for i in range(lo + c * chunk, min(hi, lo + (c + 1) * chunk)):
             if piece_nv.shape[0] == 1:
-                m = _circumcentre_cell(i, node_tri, simp, nbr, centre, inside, tol_area,
+                m = circumcentre_cell(i, node_tri, simp, nbr, centre, inside, tol_area,
                                        slot_x[i - lo], slot_y[i - lo], slot_l[i - lo])
                 if m > 0:
                     n_vert[i - lo] = m
@@ -1241,7 +1241,7 @@ def _cells(points, nbr_offsets, nbrs, node_tri, simp, nbr, centre, piece_xy, pie
     bx, by, bl = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV, dtype=np.int64)
     n_poly, at = 0, 0
     # the triangles whose circumcentre is well inside a convex domain (each is met from its three nodes)
-    inside = _inside_convex(centre, piece_xy, piece_nv[0], margin) if piece_nv.shape[0] == 1 else \
+    inside = inside_convex(centre, piece_xy, piece_nv[0], margin) if piece_nv.shape[0] == 1 else \
         np.zeros(centre.shape[0], dtype=np.bool_)
     for lo in range(0, n, block):
         hi = min(n, lo + block)

@@ -408,14 +408,14 @@ def _count_bad(poly_vert, vert_index, vertices, reference_area):
     for p in prange(n):
         s, e = poly_vert[p], poly_vert[p + 1]
         a = _polygon_area(p, poly_vert, vert_index, vertices)
-        if a <= 0.05 * reference_area[p] or (not _convex(vert_index[s:e], vertices)
-                                             and _self_intersecting(vert_index[s:e], vertices)):
+        if a <= 0.05 * reference_area[p] or (not convex_polygon(vert_index[s:e], vertices)
+                                             and self_intersecting(vert_index[s:e], vertices)):
             bad += 1
     return bad
 
 
 @njit(cache=True)
-def _convex(ids, vertices):
+def convex_polygon(ids, vertices):
     """Whether the polygon is convex: no right turn, and x turns back at most twice (which rules out a
     star that turns left all the way round twice). Most cells are: their O(k^2) test is skipped."""
     n = ids.shape[0]
@@ -441,7 +441,7 @@ def _convex(ids, vertices):
 
 
 @njit(cache=True)
-def _self_intersecting(ids, vertices):
+def self_intersecting(ids, vertices):
     n = ids.shape[0]
     for a in range(n):
         p1 = vertices[ids[a]]
