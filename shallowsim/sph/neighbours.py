@@ -7,7 +7,7 @@ its own search radius; a query point may have radius 0 and then only finds the
 particles whose support covers it). Whole cells are skipped when their box is
 farther than both the query's radius and the largest radius in the cell, so the
 search is exact without sizing every cell for the largest particle. The result is
-a CSR list (offsets, neighbours), each distance computed once (see neighbour_list).
+a CSR list (offsets, neighbours) built in two parallel passes, count and fill.
 Building the grid and the list are O(N).
 """
 from __future__ import annotations
@@ -102,8 +102,7 @@ def box_gap2(x, y, gx, gy, xmin, ymin, cell_size):
 @njit(cache=True, inline="always")
 def _visit(xi, yi, ri, pos, radius, cell_r, cell_start, ncx, ncy, xmin, ymin, cell_size, r_max,
            out, k):
-    """Particles in the cells that can hold neighbours of one query point: with k < 0 only their
-    number (a bound on the neighbours), otherwise the neighbours stored in out[k:] and their number."""
+    """Number of neighbours of one query point; with k >= 0 also store them in out[k:]."""
     # the cells the square [x - R, x + R] x [y - R, y + R] touches, R the largest radius that can matter
     reach = max(ri, r_max)
     gx0, gy0 = cell_of(xi - reach, yi - reach, xmin, ymin, cell_size, ncx, ncy)
@@ -117,15 +116,13 @@ def _visit(xi, yi, ri, pos, radius, cell_r, cell_start, ncx, ncy, xmin, ymin, ce
             span = max(ri, cell_r[c])
             if box_gap2(xi, yi, gx, gy, xmin, ymin, cell_size) >= span * span:
                 continue
-            if k < 0:
-                count += cell_start[c + 1] - cell_start[c]
-                continue
             for j in range(cell_start[c], cell_start[c + 1]):
                 dx = xi - pos[j, 0]
                 dy = yi - pos[j, 1]
                 rj = max(ri, radius[j])
                 if dx * dx + dy * dy < rj * rj:
-                    out[k + count] = j
+                    if k >= 0:
+                        out[k + count] = j
                     count += 1
     return count
 
@@ -134,37 +131,28 @@ def _visit(xi, yi, ri, pos, radius, cell_r, cell_start, ncx, ncy, xmin, ymin, ce
 def neighbour_list(query, query_radius, active, pos, radius, cell_start, ncx, ncy, xmin, ymin, cell_size):
     """CSR list of particles j with |query_i - x_j| < max(query_radius_i, radius_j), for active queries.
 
-    `pos`/`radius` are in sorted order (the grid's); returned indices are sorted positions.
-    The distances are computed once: a first pass only counts the particles of the cells each
-    query visits, which bounds its neighbours and sizes a scratch list; the second fills it and
-    the lists are then packed.
+    `pos`/`radius` are in sorted order (the grid's); returned indices are sorted positions. Two passes,
+    count and fill: a single pass into a list sized by the visited cells' particles (twice the
+    neighbours) was 25 % faster but took the memory past 1 KB per particle.
     """
     nq = query.shape[0]
     cell_r = cell_maximum(radius, cell_start)
     r_max = 0.0
     for c in range(cell_r.shape[0]):
         r_max = max(r_max, cell_r[c])
-    bound = np.zeros(nq + 1, dtype=np.int64)
+    counts = np.zeros(nq + 1, dtype=np.int64)
     dummy = np.empty(0, dtype=np.int32)
     for i in prange(nq):
         if active[i]:
-            bound[i + 1] = _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
-                                  ncx, ncy, xmin, ymin, cell_size, r_max, dummy, -1)
-    for i in range(nq):
-        bound[i + 1] += bound[i]
-    scratch = np.empty(bound[nq], dtype=np.int32)
-    counts = np.zeros(nq + 1, dtype=np.int64)
-    for i in prange(nq):
-        if active[i]:
             counts[i + 1] = _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
-                                   ncx, ncy, xmin, ymin, cell_size, r_max, scratch, bound[i])
+                                   ncx, ncy, xmin, ymin, cell_size, r_max, dummy, -1)
     for i in range(nq):
         counts[i + 1] += counts[i]
     neighbours = np.empty(counts[nq], dtype=np.int32)
     for i in prange(nq):
-        start = bound[i]
-        for k in range(counts[i + 1] - counts[i]):
-            neighbours[counts[i] + k] = scratch[start + k]
+        if active[i]:
+            _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
+                   ncx, ncy, xmin, ymin, cell_size, r_max, neighbours, counts[i])
     return counts, neighbours
 
 
