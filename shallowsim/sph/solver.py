@@ -99,6 +99,8 @@ class SPHSolver(Method):
         # defaults); fitted masses hold the cells' water divided by it (1.0 with area masses)
         self.lattice_sum = 1.0
         self.n_ghosts = 0
+        self._reflection = np.empty((0, 2, 2))   # the last evaluation's ghosts: reflections, their sources
+        self._ghost_source = np.empty(0, dtype=np.int64)
         self._last_work = None   # (positions, neighbourhood) of the last evaluation, reused by the samplers
         self.list_rebuilds = 0
         self.wall_reflections = 0
