@@ -1137,9 +1137,9 @@ def inside_convex(points, piece_xy, n_piece, margin):
 @njit(cache=True, inline="always")
 def circumcentre_cell(i, node_tri, simp, nbr, centre, inside, tol_area, out_x, out_y, out_l):
     """Node i's Voronoi cell as the circumcentres of its triangles, walked counter-clockwise round it: its
-    vertex count, or -1 when it is not that simple (i on the triangulation's boundary, a circumcentre not
-    `margin` inside the convex domain, more vertices than out_* hold, a polygon that is not convex):
-    then the cell is clipped.
+    vertex count, or -1 when it is not that simple (i on the triangulation's boundary, a triangle whose
+    circumcentre is not `inside` the convex domain, more vertices than out_* hold, a polygon that is not
+    convex): then the cell is clipped.
 
     The edge from the circumcentre of triangle (i, p, q) to the next one's is the bisector of i and q:
     q is its label, as the clipped cells write it. Most nodes' cells are found this way, without
