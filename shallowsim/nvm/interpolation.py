@@ -368,30 +368,6 @@ def interpolate_fields(tri, query, start_triangles, values, mode=LAPLACE, outsid
     return out[:, 0] if flat else out
 
 
-@njit(cache=True, parallel=True)
-def _weights_pass(points, simplices, neighbors, centre, radius2, query, start, mode, offsets, idx_out, w_out,
-                  fill):
-    """Count (fill False) or store (fill True) the weights of every query point."""
-    failed = 0
-    nq = query.shape[0]
-    chunk = 64
-    for c in prange((nq + chunk - 1) // chunk):
-        idx, w, iscr, fscr = _scratch()
-        for q in range(c * chunk, min(nq, (c + 1) * chunk)):
-            n = weights_at(points, simplices, neighbors, centre, radius2, query[q, 0], query[q, 1], start[q],
-                           mode, idx, w, iscr, fscr)
-            if n == 0:
-                failed += 1
-            if not fill:
-                offsets[q + 1] = n
-            else:
-                s = offsets[q]
-                for k in range(n):
-                    idx_out[s + k] = idx[k]
-                    w_out[s + k] = w[k]
-    return failed
-
-
 class Weights:
     """Natural-neighbour weights of many points (CSR): apply them, or scatter with their transpose."""
 
@@ -431,7 +407,7 @@ def _scatter(offsets, index, weight, values, n_nodes):
     return out
 
 
-WIDTH = 12   # weights kept per point by the single pass; a point with more (rare: 9 at most seen) takes two passes
+WIDTH = 12   # weights kept per point by the single pass; a point with more (rare: 9 at most seen) takes a second, wider one
 
 
 @njit(cache=True, parallel=True)
@@ -459,33 +435,21 @@ def weights(tri, query, start_triangles, mode=LAPLACE) -> Weights:
     query = np.ascontiguousarray(query, dtype=float)
     start = np.ascontiguousarray(start_triangles)
     count = np.zeros(len(query), dtype=np.int64)
-    rows_index = np.empty((len(query), WIDTH), dtype=np.int32)
-    rows_weight = np.empty((len(query), WIDTH))
-    failed = _weights_once(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start,
-                           mode, count, rows_index, rows_weight)
-    if failed:
-        raise RuntimeError(f"natural-neighbour interpolation failed at {failed} point(s)")
-    if count.max(initial=0) > WIDTH:
-        return _weights_two_pass(tri, query, start, mode)
+    width = WIDTH
+    while True:   # once, unless a point has more than WIDTH natural neighbours: then again, wide enough
+        rows_index = np.empty((len(query), width), dtype=np.int32)
+        rows_weight = np.empty((len(query), width))
+        failed = _weights_once(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query,
+                               start, mode, count, rows_index, rows_weight)
+        if failed:
+            raise RuntimeError(f"natural-neighbour interpolation failed at {failed} point(s)")
+        if count.max(initial=0) <= width:
+            break
+        width = int(count.max())
     offsets = np.zeros(len(query) + 1, dtype=np.int64)
     np.cumsum(count, out=offsets[1:])
-    used = np.arange(WIDTH)[None, :] < count[:, None]   # row-major: each point's weights in order
+    used = np.arange(width)[None, :] < count[:, None]   # row-major: each point's weights in order
     return Weights(offsets, rows_index[used].astype(np.int64), rows_weight[used], tri.n)
-
-
-def _weights_two_pass(tri, query, start, mode) -> Weights:
-    """Count, then store: for points with more than WIDTH natural neighbours."""
-    offsets = np.zeros(len(query) + 1, dtype=np.int64)
-    dummy_i = np.empty(0, dtype=np.int64)
-    dummy_w = np.empty(0)
-    _weights_pass(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start,
-                  mode, offsets, dummy_i, dummy_w, False)
-    offsets = np.cumsum(offsets)
-    index = np.empty(offsets[-1], dtype=np.int64)
-    weight = np.empty(offsets[-1])
-    _weights_pass(tri.points, tri.simplices, tri.neighbors, tri.circumcentre, tri.radius2, query, start, mode,
-                  offsets, index, weight, True)
-    return Weights(offsets, index, weight, tri.n)
 
 
 def merge_weights(n_points: int, *parts, n_nodes: int) -> Weights:
