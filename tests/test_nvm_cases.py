@@ -237,6 +237,16 @@ def test_cli_writes_the_voronoi_cells_series(tmp_path):
 
 
 # --------------------------------------------------------------------------- limited viscosity
+def _channel_errors(*overrides):
+    """The channel dam break at 3 000 nodes to t = 30 s: its errors against Stoker, after the run has
+    completed with its volumes checked."""
+    case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "time.output_interval=30",
+                                                            *overrides])
+    assert result.status == "completed", result.message
+    _volume_checks(prep, volume)
+    return reference_errors(case, prep.method, prep.state)
+
+
 def test_limited_viscosity_sharpens_without_new_oscillations():
     """Issue 4, item 5: the default (limited where nodes recede, alpha 1.5 / 1) against the source's
     unlimited Rusanov viscosity (alpha 1 both ways) at 3 000 nodes: E1 0.077 -> 0.060 and the
@@ -244,15 +254,8 @@ def test_limited_viscosity_sharpens_without_new_oscillations():
     0.8386 since the vertex weights are kept between refreshes, 0.857 vs 0.867 before; the exact
     profile's is 0.75). Limiting where nodes approach too raised it to 0.95. Both without the
     vertex relaxation (issue 13), which these figures predate."""
-    figures = {}
-    for name, sets in (("unlimited", ["nvm.viscosity=rusanov", "nvm.alpha=1", "nvm.alpha_expansion=1"]),
-                       ("limited", [])):
-        case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "time.output_interval=30",
-                                                                "nvm.relax=0", *sets])
-        assert result.status == "completed", result.message
-        figures[name] = reference_errors(case, prep.method, prep.state)
-        _volume_checks(prep, volume)
-    limited, unlimited = figures["limited"], figures["unlimited"]
+    unlimited = _channel_errors("nvm.relax=0", "nvm.viscosity=rusanov", "nvm.alpha=1", "nvm.alpha_expansion=1")
+    limited = _channel_errors("nvm.relax=0")
     assert limited["E1_axis"] <= 0.85 * unlimited["E1_axis"]
     assert limited["TV_axis"] <= 1.01 * unlimited["TV_axis"]
     assert unlimited["TV_reference"] == pytest.approx(0.75, rel=1e-3)
@@ -298,14 +301,8 @@ def test_relaxation_removes_the_sharp_dam_break_wiggles():
     on the axis from 0.926 to 0.786 (exact 0.75: no wiggles left) and E1 from 0.0643 to 0.0568
     (10 000 nodes: 0.041 -> 0.034, TV 1.01 -> 0.81). (Before the vertex weights were kept between
     refreshes the plain scheme's figures were TV 1.034, E1 0.0668.)"""
-    figures = {}
-    for name, sets in (("plain", ["nvm.relax=0"]), ("relaxed", ["nvm.relax=1"])):
-        case, prep, result, volume = run_case("dambreak_channel", ["particles.count=3000", "initial.depth.ramp=0",
-                                                                "time.output_interval=30", *sets])
-        assert result.status == "completed", result.message
-        figures[name] = reference_errors(case, prep.method, prep.state)
-        _volume_checks(prep, volume)
-    plain, relaxed = figures["plain"], figures["relaxed"]
+    plain = _channel_errors("initial.depth.ramp=0", "nvm.relax=0")
+    relaxed = _channel_errors("initial.depth.ramp=0", "nvm.relax=1")
     exact = relaxed["TV_reference"]
     assert exact == pytest.approx(0.75, rel=1e-3)
     assert plain["TV_axis"] > 1.15 * exact                       # the plateau's odd-even wiggles
