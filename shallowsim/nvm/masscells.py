@@ -292,6 +292,8 @@ def _shared_polygons(owner, poly_vert, index, n_vertices):
         n_poly += 1
         out_start[n_poly] = used
     return out_owner[:n_poly].copy(), out_start[:n_poly + 1].copy(), out_index[:used].copy(), hint
+
+
 def vertex_kinds(vertices, domain_vertices, tol):
     kind = np.full(len(vertices), INTERIOR, dtype=np.int64)
     m = len(domain_vertices)
@@ -420,6 +422,7 @@ def convex_polygon(ids, vertices):
     star that turns left all the way round twice). Most cells are: their O(k^2) test is skipped."""
     n = ids.shape[0]
     reversals = 0
+    first = 0.0
     last = 0.0
     for a in range(n):
         p0, p1, p2 = vertices[ids[a]], vertices[ids[(a + 1) % n]], vertices[ids[(a + 2) % n]]
@@ -427,16 +430,14 @@ def convex_polygon(ids, vertices):
             return False
         dx = p1[0] - p0[0]
         if dx != 0.0:
-            if last != 0.0 and (dx > 0.0) != (last > 0.0):
+            if first == 0.0:
+                first = dx
+            elif (dx > 0.0) != (last > 0.0):
                 reversals += 1
             last = dx
-    # the run of x directions is cyclic: count the turn from the last edge to the first as well
-    for a in range(n):
-        dx = vertices[ids[(a + 1) % n]][0] - vertices[ids[a]][0]
-        if dx != 0.0:
-            if (dx > 0.0) != (last > 0.0):
-                reversals += 1
-            break
+    # the x directions run round the polygon: the last edge's turns into the first one's
+    if first != 0.0 and (first > 0.0) != (last > 0.0):
+        reversals += 1
     return reversals <= 2
 
 
