@@ -7,8 +7,9 @@ to and on the walls, and the walls close the Green-theorem contour of the cells 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from ..geometry import Domain
+from ..geometry import Domain, points_in_polygon
 from ..state import BUFFER_IN, BUFFER_OUT, FLUID, ON_WALL
 from .masscells import CORNER, INTERIOR, vertex_kinds
 
@@ -24,37 +25,58 @@ def node_kinds(position: np.ndarray, domain: Domain, spacing: float) -> np.ndarr
 def slide(vectors: np.ndarray, node_kind: np.ndarray, domain: Domain, along_x_only: bool = False) -> None:
     """Slip walls, in place: wall nodes keep the tangential part only, corner nodes nothing; in a
     channel standing for a 1D case every node keeps the x part only."""
-    if along_x_only:
-        vectors[:, 1] = 0.0
-    on_wall = node_kind >= 0
-    if np.any(on_wall):
-        edges = node_kind[on_wall]
-        v = domain.vertices
-        t = v[(edges + 1) % len(v)] - v[edges]
-        t /= np.linalg.norm(t, axis=1)[:, None]
-        vectors[on_wall] = np.sum(vectors[on_wall] * t, axis=1)[:, None] * t
-    vectors[node_kind == CORNER_NODE] = 0.0
+    _slide(vectors, node_kind, domain.vertices, along_x_only)
 
 
 def keep_on_walls(position: np.ndarray, velocity: np.ndarray, node_kind: np.ndarray,
                   corner_position: np.ndarray, domain: Domain) -> int:
     """Wall nodes back onto their wall segment, corners in place, interior nodes inside the domain
     (reflected); returns how many interior nodes were reflected."""
-    v = domain.vertices
-    on_wall = np.nonzero(node_kind >= 0)[0]
-    if len(on_wall):
-        a = v[node_kind[on_wall]]
-        e = v[(node_kind[on_wall] + 1) % len(v)] - a
-        t = np.sum((position[on_wall] - a) * e, axis=1) / np.sum(e * e, axis=1)
-        position[on_wall] = a + np.clip(t, 1e-6, 1 - 1e-6)[:, None] * e
-    corners = node_kind == CORNER_NODE
-    position[corners] = corner_position[corners]
+    _project_onto_walls(position, node_kind, corner_position, domain.vertices)
     inner = np.nonzero(node_kind == INTERIOR_NODE)[0]
-    pos, vel = position[inner], velocity[inner]
+    outside = inner[~points_in_polygon(position[inner], domain.vertices)]
+    if len(outside) == 0:   # the usual case: one compiled pass, no copies
+        return 0
+    pos, vel = position[outside], velocity[outside]
     moved = domain.reflect_inside(pos, vel)
-    if moved:
-        position[inner], velocity[inner] = pos, vel
+    position[outside], velocity[outside] = pos, vel
     return moved
+
+
+@njit(cache=True)
+def _slide(vectors, node_kind, vertices, along_x_only):
+    m = vertices.shape[0]
+    for i in range(vectors.shape[0]):
+        if along_x_only:
+            vectors[i, 1] = 0.0
+        k = node_kind[i]
+        if k == CORNER_NODE:
+            vectors[i, 0] = 0.0
+            vectors[i, 1] = 0.0
+        elif k >= 0:
+            tx = vertices[(k + 1) % m, 0] - vertices[k, 0]
+            ty = vertices[(k + 1) % m, 1] - vertices[k, 1]
+            along = (vectors[i, 0] * tx + vectors[i, 1] * ty) / (tx * tx + ty * ty)
+            vectors[i, 0] = along * tx
+            vectors[i, 1] = along * ty
+
+
+@njit(cache=True)
+def _project_onto_walls(position, node_kind, corner_position, vertices):
+    """Wall nodes to the nearest point of their segment, kept off its ends; corners to their place."""
+    m = vertices.shape[0]
+    for i in range(position.shape[0]):
+        k = node_kind[i]
+        if k == CORNER_NODE:
+            position[i, 0] = corner_position[i, 0]
+            position[i, 1] = corner_position[i, 1]
+        elif k >= 0:
+            ax, ay = vertices[k, 0], vertices[k, 1]
+            ex, ey = vertices[(k + 1) % m, 0] - ax, vertices[(k + 1) % m, 1] - ay
+            t = ((position[i, 0] - ax) * ex + (position[i, 1] - ay) * ey) / (ex * ex + ey * ey)
+            t = min(max(t, 1e-6), 1.0 - 1e-6)
+            position[i, 0] = ax + t * ex
+            position[i, 1] = ay + t * ey
 
 
 def boundary_codes(node_kind: np.ndarray, frame_of: np.ndarray, frame_kinds: list[str]) -> np.ndarray:
