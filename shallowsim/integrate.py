@@ -112,6 +112,18 @@ def next_checkpoint_time(time: float, interval: float) -> float:
 
 def check_state(state, method) -> str | None:
     """A one-line description of the first bad particle, or None when the state is sound."""
+    sound = (math.isfinite(float(np.sum(state.position))) and math.isfinite(float(np.sum(state.velocity)))
+             and state.n > 0 and float(np.min(state.depth)) > 0)   # sums carry any NaN or inf: one pass each
+    problem = None if sound else _first_unsound(state)
+    if problem is None:
+        problem = method.check(state)
+        if problem:
+            problem = f"step {state.step}, t = {state.time:.6g} s: {problem}"
+    return problem
+
+
+def _first_unsound(state) -> str | None:
+    """The first particle whose position or velocity is not finite or whose depth is not positive."""
     bad = ~np.isfinite(state.position).all(axis=1)
     what = "position is not finite"
     if not bad.any():
@@ -127,10 +139,7 @@ def check_state(state, method) -> str | None:
         detail = f" (depth {value:.6g} m)" if value is not None else ""
         return (f"step {state.step}, t = {state.time:.6g} s: particle {int(state.particle_id[i])} "
                 f"at ({x:.6g}, {y:.6g}): {what}{detail}")
-    problem = method.check(state)
-    if problem:
-        return f"step {state.step}, t = {state.time:.6g} s: {problem}"
-    return None
+    return None   # a sum overflowed, every value finite
 
 
 def run_loop(state, method, time_spec, *, g: float, manning,

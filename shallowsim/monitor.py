@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from .durations import hms
 
@@ -51,10 +52,38 @@ class InitialBounds:
 
 def energy(state, g: float, datum: float) -> float:
     """E = sum V (g (z - datum + h/2) + |u|^2 / 2) over the water in the domain (SPEC §7)."""
-    fluid = state.fluid
-    v = state.velocity[fluid]
-    return float(np.sum(state.volume[fluid] * (g * (state.bed[fluid] - datum + 0.5 * state.depth[fluid])
-                                               + 0.5 * np.einsum("ij,ij->i", v, v))))
+    return _energy(state.volume, state.bed, state.depth, state.velocity, state.fluid, g, datum)
+
+
+@njit(cache=True)
+def _energy(volume, bed, depth, velocity, fluid, g, datum):
+    total = 0.0
+    for i in range(len(volume)):
+        if fluid[i]:
+            total += volume[i] * (g * (bed[i] - datum + 0.5 * depth[i]) + 0.5 * _square(velocity, i))
+    return total
+
+
+@njit(cache=True, inline="always")
+def _square(velocity, i):
+    total = 0.0
+    for d in range(velocity.shape[1]):
+        total += velocity[i, d] * velocity[i, d]
+    return total
+
+
+@njit(cache=True)
+def _fastest(velocity, fluid):
+    """(index, speed^2) of the fastest particle in the domain; (-1, 0) when there is none."""
+    best, fastest = -1, 0.0
+    for i in range(velocity.shape[0]):
+        if fluid[i]:
+            s = _square(velocity, i)
+            if best < 0 or s > fastest or s != s:   # a NaN speed is the fastest
+                best, fastest = i, s
+                if s != s:
+                    break
+    return best, fastest
 
 
 def _where(state, i: int) -> str:
@@ -139,14 +168,11 @@ class RunMonitor:
 
     def after_step(self, state, method, end: float) -> str | None:
         """After a step: a failure message when the state is impossible, else None (warnings said)."""
-        fluid = np.nonzero(state.fluid)[0]
-        if len(fluid):
-            speed = np.einsum("ij,ij->i", state.velocity[fluid], state.velocity[fluid])
-            k = int(np.argmax(speed))
-            fastest = math.sqrt(float(speed[k]))
+        i, speed2 = _fastest(state.velocity, state.fluid)
+        if i >= 0:
+            fastest = math.sqrt(speed2)
             self.max_speed = max(self.max_speed, fastest)
             if fastest > self.speed_limit:
-                i = int(fluid[k])
                 basis = ("checks.max_speed" if self.checks.max_speed is not None else
                          f"{self.checks.speed_factor:g} x the fastest signal the initial state allows, "
                          f"{self.bounds.signal_speed:.3g} m/s")
@@ -158,7 +184,6 @@ class RunMonitor:
             growth = (e - self.energy0) / self.energy0
             self.energy_peak = max(self.energy_peak, growth)
             if growth > self.checks.energy_growth:
-                i = int(fluid[np.argmax(np.einsum("ij,ij->i", state.velocity[fluid], state.velocity[fluid]))])
                 return (f"step {state.step}, t = {state.time:.6g} s: the energy grew by {100 * growth:.3g} % in a "
                         f"closed domain (checks.energy_growth {100 * self.checks.energy_growth:g} %; viscosity and "
                         f"friction only take energy out): the run is unstable; fastest {_where(state, i)}, "
