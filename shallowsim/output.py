@@ -14,6 +14,7 @@ import json
 import os
 import time
 import re
+import threading
 from pathlib import Path
 from xml.sax.saxutils import escape, quoteattr
 
@@ -22,12 +23,6 @@ import meshio
 import numpy as np
 
 from .errors import OutputError, error_cause
-
-
-def _fsync(path: Path) -> None:
-    """Flush a finished temporary file to disk before it is renamed into place."""
-    with open(path, "rb+") as fh:
-        os.fsync(fh.fileno())
 
 
 def _discard(*paths: Path) -> None:
@@ -99,19 +94,28 @@ class SeriesWriter:
     temporary names first, then renamed. Any failure (disk full, file-size limit, an HDF5 error,
     the folder removed or replaced, indexed files deleted) raises OutputError naming the file and
     the cause; the indexes then list exactly the files that exist and are whole.
+
+    With `background=True` the last part of a `write` (flushing its files to disk, the indexes, the
+    renames) runs in a thread while the caller goes on computing: fsync waits on the disk, about
+    half of a write. `finish()` waits for it and raises its OutputError; the next write, `steps` and
+    `times` call it first. A process killed before then leaves that step under temporary names only.
     """
 
-    def __init__(self, directory: Path, name: str, formats=("vtu", "xdmf"), steps: list | None = None):
+    def __init__(self, directory: Path, name: str, formats=("vtu", "xdmf"), steps: list | None = None,
+                 background: bool = False):
         """A new series (earlier files of the name are removed), or with `steps` (those a checkpoint
         recorded) the continuation of one: its later steps' files go, its indexes list `steps`."""
         self.directory = Path(directory)
         self.name = name
         self.formats = tuple(formats)
-        self.steps: list[tuple[float, str, str]] = [tuple(s) for s in steps or []]   # (time, vtu, xdmf xml)
+        self._steps: list[tuple[float, str, str]] = [tuple(s) for s in steps or []]   # (time, vtu, xdmf xml)
+        self.background = background
+        self._committing: threading.Thread | None = None   # the last write's commit, if still running
+        self._commit_error: BaseException | None = None
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            kept = {f for step in self.steps for f in self._files_of(step)}
-            if self.steps:   # the indexes are replaced whole below, never missing in between
+            kept = {f for step in self._steps for f in self._files_of(step)}
+            if self._steps:   # the indexes are replaced whole below, never missing in between
                 kept |= {self.pvd_path.name, self.xdmf_path.name}
             self._remove_stale(keep=kept)
             info = os.stat(self.directory)
@@ -119,7 +123,7 @@ class SeriesWriter:
             raise OutputError(f"{self.directory}: {error_cause(err)}") from None
         self.identity = (info.st_dev, info.st_ino)   # a folder removed and made again is not ours
         self.folder_lost = False                     # removed or replaced: nothing more is written there
-        if self.steps:
+        if self._steps:
             self._check_folder()       # every step it continues from must still be there
             try:
                 self._replace_indexes()
@@ -141,9 +145,26 @@ class SeriesWriter:
                 path.unlink()
 
     @property
+    def steps(self) -> list[tuple[float, str, str]]:
+        """(time, VTU name, XDMF grid) of every step written and indexed so far."""
+        self.finish()
+        return self._steps
+
+    @property
     def times(self) -> list[float]:
         """Output times written and indexed so far."""
         return [t for t, _, _ in self.steps]
+
+    def finish(self) -> None:
+        """Wait for the last write's commit; raise its OutputError (once)."""
+        if self._committing is not None:
+            self._committing.join()
+            self._committing = None
+        error, self._commit_error = self._commit_error, None
+        if isinstance(error, OutputError):   # said again now: the folder may have been mid-removal then
+            raise OutputError(self._folder_problem() or str(error)) from None
+        if error is not None:
+            raise error
 
     @property
     def pvd_path(self) -> Path:
@@ -156,24 +177,17 @@ class SeriesWriter:
     # ------------------------------------------------------------------ the folder still ours
     def _check_folder(self) -> None:
         """The folder must still be the one the series started in, with every indexed file in it."""
-        try:
-            info = os.stat(self.directory)
-        except FileNotFoundError:
-            self.folder_lost = True
-            raise OutputError(f"the output folder {self.directory} was removed during the run") from None
-        except OSError as err:
-            raise OutputError(f"the output folder {self.directory}: {error_cause(err)}") from None
-        if (info.st_dev, info.st_ino) != self.identity:
-            self.folder_lost = True
-            raise OutputError(f"the output folder {self.directory} was replaced during the run")
+        problem = self._folder_problem()
+        if problem:
+            raise OutputError(problem)
         try:
             present = {entry.name for entry in os.scandir(self.directory)}
         except OSError as err:
             raise OutputError(f"the output folder {self.directory}: {error_cause(err)}") from None
-        missing = [step for step in self.steps if not self._files_of(step) <= present]
+        missing = [step for step in self._steps if not self._files_of(step) <= present]
         if missing:
             names = sorted(self._files_of(missing[0]) - present)
-            self.steps = [step for step in self.steps if self._files_of(step) <= present]
+            self._steps = [step for step in self._steps if self._files_of(step) <= present]
             try:   # what is left indexed must exist
                 self._replace_indexes()
             except OSError:
@@ -191,8 +205,9 @@ class SeriesWriter:
     # ------------------------------------------------------------------ writing
     def write(self, time: float, points: np.ndarray, cells: tuple[str, np.ndarray], point_data: dict,
               cell_data: dict | None = None):
+        self.finish()
         self._check_folder()
-        index = len(self.steps)
+        index = len(self._steps)
         stem = f"{self.name}_{index:05d}"
         time = float(time)   # a numpy scalar's repr ("np.float64(1.0)") is no XDMF time value
         points = np.asarray(points, dtype=float)
@@ -224,8 +239,9 @@ class SeriesWriter:
         """
         if "xdmf" in self.formats:
             raise ValueError("polygon series are written as VTU only")
+        self.finish()
         self._check_folder()
-        index = len(self.steps)
+        index = len(self._steps)
         vtu_name = f"{self.name}_{index:05d}.vtu"
         points = np.asarray(points, dtype=float)
         if points.shape[1] == 2:
@@ -253,7 +269,6 @@ class SeriesWriter:
         try:
             # uncompressed binary: zlib took 90 % of a write (10k nodes: 0.76 s of 0.88 s) for files 2.6-3.4x smaller
             meshio.write(tmp, mesh, file_format="vtu", compression=None)
-            _fsync(tmp)
         except (OSError, ValueError) as err:
             _discard(tmp)
             raise OutputError(f"writing {vtu_name} in {self.directory} failed: {error_cause(err)}") from None
@@ -263,26 +278,83 @@ class SeriesWriter:
         return tmp, self.directory / vtu_name
 
     def _commit(self, staged: list, step) -> None:
-        """The new indexes under temporary names, then every file renamed into place, data first."""
-        steps = self.steps + [step]
-        indexes = []
+        """Commit the staged files (`_commit_now`), in the background if so made.
+
+        The commit works through a descriptor of the folder opened now, while it is known to be
+        ours: a folder removed and made again meanwhile gets nothing (the renames fail instead)."""
         try:
+            folder = os.open(self.directory, os.O_RDONLY)
+            info = os.fstat(folder)
+        except OSError as err:
+            raise OutputError(self._folder_problem() or f"the output folder {self.directory}: "
+                              f"{error_cause(err)}") from None
+        if (info.st_dev, info.st_ino) != self.identity:
+            os.close(folder)
+            self.folder_lost = True
+            raise OutputError(f"the output folder {self.directory} was replaced during the run")
+        if not self.background:
+            self._commit_now(folder, staged, step)
+            return
+
+        def commit():
+            try:
+                self._commit_now(folder, staged, step)
+            except BaseException as err:   # raised by finish(), in the caller's thread
+                self._commit_error = err
+        self._committing = threading.Thread(target=commit, name=f"commit {self.name}", daemon=True)
+        self._committing.start()
+
+    def _commit_now(self, folder: int, staged: list, step) -> None:
+        """The staged files flushed to disk, the new indexes under temporary names, then every file
+        renamed into place, data first; all in the folder `folder` (a descriptor, closed here)."""
+        steps = self._steps + [step]
+        made = [(tmp.name, final.name) for tmp, final in staged]
+        what = f"writing {made[0][1]}" if made else "writing"
+        try:
+            for tmp, _ in made:
+                fd = os.open(tmp, os.O_RDWR, dir_fd=folder)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+            what = f"writing the indexes of {self.name}"
             for path, text in self._index_texts(steps):
-                tmp = path.with_name(path.name + ".tmp")
-                indexes.append((tmp, path))
-                with open(tmp, "w") as fh:
+                made.append((path.name + ".tmp", path.name))
+                fd = os.open(made[-1][0], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666, dir_fd=folder)
+                with open(fd, "w") as fh:
                     fh.write(text)
                     fh.flush()
                     os.fsync(fh.fileno())
-            for tmp, final in staged + indexes:
-                os.replace(tmp, final)
+            for tmp, final in made:
+                what = f"writing {final}"
+                os.replace(tmp, final, src_dir_fd=folder, dst_dir_fd=folder)
+        except BaseException as err:
+            for tmp, _ in made:
+                try:
+                    os.unlink(tmp, dir_fd=folder)
+                except OSError:
+                    pass
+            if isinstance(err, OSError):
+                raise OutputError(self._folder_problem() or f"{what} in {self.directory} failed: "
+                                  f"{error_cause(err)}") from None
+            raise
+        finally:
+            os.close(folder)
+        self._steps = steps
+
+    def _folder_problem(self) -> str | None:
+        """What is wrong with the output folder (removed, replaced, unreadable), or None."""
+        try:
+            info = os.stat(self.directory)
+        except FileNotFoundError:
+            self.folder_lost = True
+            return f"the output folder {self.directory} was removed during the run"
         except OSError as err:
-            _discard(*(tmp for tmp, _ in indexes))
-            if not self.directory.exists():
-                self.folder_lost = True
-                raise OutputError(f"the output folder {self.directory} was removed during the run") from None
-            raise OutputError(f"writing the indexes of {self.name} in {self.directory} failed: {error_cause(err)}") from None
-        self.steps = steps
+            return f"the output folder {self.directory}: {error_cause(err)}"
+        if (info.st_dev, info.st_ino) != self.identity:
+            self.folder_lost = True
+            return f"the output folder {self.directory} was replaced during the run"
+        return None
 
     def _stage_h5(self, stem, index, time, points, cells, point_data, cell_data) -> tuple[str, tuple[Path, Path]]:
         h5_name = f"{stem}.h5"
@@ -298,7 +370,6 @@ class SeriesWriter:
                     f.create_dataset(f"point/{key}", data=_h5_array(val))
                 for key, val in cell_data.items():
                     f.create_dataset(f"cell/{key}", data=_h5_array(val))
-            _fsync(tmp)
         except (OSError, RuntimeError, ValueError) as err:   # h5py reports a failed write as RuntimeError too
             _discard(tmp)
             raise OutputError(f"writing {h5_name} in {self.directory} failed: {error_cause(err)}") from None
@@ -337,7 +408,7 @@ class SeriesWriter:
         return out
 
     def _replace_indexes(self) -> None:
-        for path, text in self._index_texts(self.steps):
+        for path, text in self._index_texts(self._steps):
             atomic_write_text(path, text)
 
 

@@ -86,9 +86,10 @@ class _Outputs:
         """New series, or with `series` (a checkpoint's) the continuation of those written."""
         series = series or {}
         self.method = method
-        self.particles = SeriesWriter(out_dir, case.name, steps=series.get("particles"))
-        self.cells = (SeriesWriter(out_dir, f"{case.name}_cells", formats=("vtu",), steps=series.get("cells"))
-                      if method.writes_cells else None)
+        self.particles = SeriesWriter(out_dir, case.name, steps=series.get("particles"), background=True)
+        self.cells = (SeriesWriter(out_dir, f"{case.name}_cells", formats=("vtu",), steps=series.get("cells"),
+                                   background=True) if method.writes_cells else None)
+        self.last_time = float(case.time.output_times()[-1])
 
     def __call__(self, state: ParticleState) -> None:
         self.particles.write(state.time, state.position,
@@ -96,6 +97,20 @@ class _Outputs:
         if self.cells is not None:
             points, sizes, data = self.method.cell_output(state)
             self.cells.write_polygons(state.time, points, sizes, data)
+        if state.time >= self.last_time:   # the run ends here: its time includes the files reaching the disk
+            self.finish()
+
+    def finish(self) -> None:
+        """Wait for both series' last commits; raise the first OutputError."""
+        errors = []
+        for writer in (self.particles, self.cells):
+            if writer is not None:
+                try:
+                    writer.finish()
+                except OutputError as err:
+                    errors.append(err)
+        if errors:
+            raise errors[0]
 
     @property
     def times(self) -> list[float]:
@@ -248,6 +263,13 @@ def run(prepared: Prepared, out_dir: Path | None = None, on_progress=None, on_wa
             except OSError as err:  # a probe file that cannot be written: keep what was written and say why
                 result = LoopResult("failed", f"cannot write outputs in {out_dir}: {error_cause(err)}", state.step, 0.0)
         if outputs is not None:
+            try:   # an interrupted or failed run's last output may still be committing
+                outputs.finish()
+            except OutputError as err:
+                if result.status == "completed":
+                    result = LoopResult("failed", f"step {state.step}, t = {state.time:.6g} s: {err}", result.steps,
+                                        result.wall_seconds, result.output_times, result.particle_steps,
+                                        result.startup_seconds)
             result.output_times = outputs.times   # what is on disk and indexed
         message = "" if result.status == "completed" else result.message
         record = summary(result, result.status, message)

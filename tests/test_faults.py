@@ -313,7 +313,8 @@ def test_a_folder_removed_and_made_again_is_not_written_into(tmp_path):
 
     def replace_folder(t, end, step, dt):
         if t >= 1.0 and not (out / "marker").exists():
-            shutil.rmtree(out)
+            while out.exists():   # the last output may still be committing in the writer's thread
+                shutil.rmtree(out, ignore_errors=True)
             out.mkdir()
             (out / "marker").write_text("someone else's folder")
 
@@ -364,12 +365,12 @@ def test_injected_write_errors_fail_the_run_and_keep_the_series(tmp_path, monkey
     else:
         real_replace = os.replace
 
-        def replace(src, dst):   # a folder turned read-only: the third step's renames are refused
+        def replace(src, dst, **dir_fds):   # a folder turned read-only: the third step's renames are refused
             if str(dst).endswith(".vtu"):
                 calls.append(1)
                 if len(calls) == 3:
                     raise PermissionError(13, "Permission denied")
-            return real_replace(src, dst)
+            return real_replace(src, dst, **dir_fds)
         monkeypatch.setattr(output.os, "replace", replace)
     out = tmp_path / "out"
     result = CliRunner().invoke(main, ["run", "dambreak_1d_sph", "--set", "particles.count=200", "--set", "time.end=5",

@@ -468,6 +468,39 @@ def test_writer_cleans_only_its_own_series(tmp_path):
     assert len(pvd_entries(tmp_path / "case.pvd")) == 1
 
 
+def test_background_commit_is_whole_after_finish_and_reports_its_failure(tmp_path, monkeypatch):
+    """With background=True a write returns before its files reach the disk: finish() waits, after which
+    the series is exactly what a synchronous writer leaves; a rename refused in the commit thread is
+    raised by finish() as the OutputError naming the cause, with the earlier steps still indexed."""
+    plain, background = tmp_path / "plain", tmp_path / "background"
+    _write_steps(output.SeriesWriter(plain, "s"), 3)
+    writer = output.SeriesWriter(background, "s", background=True)
+    _write_steps(writer, 3)
+    writer.finish()
+    assert writer.times == [0.0, 0.5, 1.0]
+    assert sorted(p.name for p in background.iterdir()) == sorted(p.name for p in plain.iterdir())
+    for name in ("s.pvd", "s.xdmf"):
+        assert (background / name).read_text() == (plain / name).read_text()
+    for k in range(3):
+        np.testing.assert_array_equal(meshio.read(background / f"s_{k:05d}.vtu").point_data["depth"],
+                                      meshio.read(plain / f"s_{k:05d}.vtu").point_data["depth"])
+
+    real_replace = os.replace
+
+    def refuse(src, dst, **dir_fds):
+        if str(dst).endswith("00003.vtu"):
+            raise PermissionError(13, "Permission denied")
+        return real_replace(src, dst, **dir_fds)
+
+    monkeypatch.setattr(output.os, "replace", refuse)
+    _write_steps(writer, 1, t0=3)               # returns: the failure is in the commit thread
+    with pytest.raises(output.OutputError, match="s_00003.vtu.*Permission denied"):
+        writer.finish()
+    assert writer.times == [0.0, 0.5, 1.0]
+    assert [t for t, _ in pvd_entries(background / "s.pvd")] == [0.0, 0.5, 1.0]
+    assert not list(background.glob("*.tmp"))
+
+
 def test_numpy_scalar_time_is_a_plain_number_in_both_indexes(tmp_path):
     writer = output.SeriesWriter(tmp_path, "s")
     cells = ("vertex", np.arange(3).reshape(-1, 1))
