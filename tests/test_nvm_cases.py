@@ -342,28 +342,52 @@ def test_relaxation_removes_the_cylinder_ring_ripple():
     assert wiggles["relaxed"] <= 0.01
 
 
-def test_vertex_weights_are_kept_until_a_node_has_moved_a_quarter_spacing():
-    """The vertices' natural-neighbour weights are computed again only for new mass cells or once a node
-    has moved WEIGHTS_REFRESH (0.25) spacings since: on the channel at 2 000 nodes about one step in
-    four; the weights that move the vertices carry their forces back (the same object in a step)."""
+def _weight_rows(w):
+    """Each vertex's weights as (nodes, weights) by node, the zero entries (a row's padding) left out."""
+    rows = []
+    for q in range(len(w.offsets) - 1):
+        nodes, inverse = np.unique(w.index[w.offsets[q]:w.offsets[q + 1]], return_inverse=True)
+        summed = np.bincount(inverse, weights=w.weight[w.offsets[q]:w.offsets[q + 1]])
+        rows.append((tuple(nodes[summed != 0]), summed[summed != 0]))
+    return rows
+
+
+def test_vertex_weights_are_computed_again_only_near_nodes_that_moved():
+    """The vertices' natural-neighbour weights are computed again for new mass cells, and otherwise only
+    in the rows near a node that has moved half of WEIGHTS_REFRESH (0.25) spacings since: on the
+    channel at 2 000 nodes a small part of the rows per step. One node moved that far, all others
+    where the weights were computed: the rows refreshed near it make the weights of every vertex
+    those of a full computation (the rows it reaches and no more are stale)."""
     from shallowsim.nvm import solver as nvm_solver
+    from shallowsim.nvm.interpolation import weights
     case = load_case("dambreak_channel", ["particles.count=2000", "time.end=10", "time.output_interval=10"], "nvm")
     prep = simulation.prepare(case)
     method, state = prep.method, prep.state
     result = run_loop(state, method, case.time, g=case.g, manning=case.manning, on_output=lambda s: None)
     assert result.status == "completed", result.message
-    refreshed = method.counts["vertex_weights"]
-    assert result.steps / 8 <= refreshed <= result.steps / 2
-    mass, basis = method._weights_basis
-    assert mass is method.mass
-    kept = method.vertex_weights
+    mass = method.mass
+    vertices = len(mass.vertices)
+    assert method.counts["vertex_weight_rows"] < 0.5 * result.steps * vertices   # measured: 2 % of rows per step
+
+    def full():
+        return weights(method.tri, mass.vertices, method._start_triangles(mass.hint_node), method.mode,
+                       fixed_width=True)
+
+    method._geometry(state)
+    method._weights_basis = (mass, state.position.copy())
+    method.vertex_weights = kept = full()
     step = nvm_solver.WEIGHTS_REFRESH * method.spacing
-    moved = state.position.copy()
-    state.position[:] = basis + [0.9 * step, 0.0]
+    start = state.position.copy()
+    state.position[:] = start + [0.45 * step, 0.0]          # everyone, below half the distance: kept
     method._update_depth(state)
-    assert method.vertex_weights is kept and method.counts["vertex_weights"] == refreshed
-    state.position[:] = basis
-    state.position[7] += [0.0, 1.1 * step]
+    assert method.vertex_weights is kept
+    state.position[:] = start
+    state.position[7] += [0.0, 0.55 * step]
+    method._geometry(state)
+    rows = method.counts["vertex_weight_rows"]
     method._update_depth(state)
-    assert method.vertex_weights is not kept and method.counts["vertex_weights"] == refreshed + 1
-    state.position[:] = moved
+    assert 0 < method.counts["vertex_weight_rows"] - rows < 0.05 * vertices
+    refreshed, exact = _weight_rows(method.vertex_weights), _weight_rows(full())
+    assert [r[0] for r in refreshed] == [r[0] for r in exact]
+    assert max(np.max(np.abs(a[1] - b[1])) for a, b in zip(refreshed, exact)) < 1e-12
+    assert method._weights_basis[1][7] == pytest.approx(state.position[7])

@@ -369,10 +369,15 @@ def interpolate_fields(tri, query, start_triangles, values, mode=LAPLACE, outsid
 
 
 class Weights:
-    """Natural-neighbour weights of many points (CSR): apply them, or scatter with their transpose."""
+    """Natural-neighbour weights of many points (CSR): apply them, or scatter with their transpose.
 
-    def __init__(self, offsets: np.ndarray, index: np.ndarray, weight: np.ndarray, n_nodes: int):
+    With `width`, every row has that many entries, the unused ones weight 0 on the row's first node,
+    so a row can be computed again in place (`refresh_rows`)."""
+
+    def __init__(self, offsets: np.ndarray, index: np.ndarray, weight: np.ndarray, n_nodes: int,
+                 width: int | None = None):
         self.offsets, self.index, self.weight, self.n_nodes = offsets, index, weight, n_nodes
+        self.width = width
 
     def apply(self, values: np.ndarray) -> np.ndarray:
         """sum_K phi_K(point) values[K] for every point."""
@@ -431,7 +436,74 @@ def _weights_once(points, simplices, neighbors, centre, radius2, query, start, m
     return failed
 
 
-def weights(tri, query, start_triangles, mode=LAPLACE) -> Weights:
+def weights(tri, query, start_triangles, mode=LAPLACE, fixed_width: bool = False) -> Weights:
+    """The natural-neighbour weights of the query points; with `fixed_width`, rows of one width."""
+    count, rows_index, rows_weight = _weight_rows(tri, query, start_triangles, mode)
+    width = rows_index.shape[1]
+    used = np.arange(width)[None, :] < count[:, None]   # row-major: each point's weights in order
+    if fixed_width:
+        _pad(rows_index, rows_weight, used)
+        return Weights(np.arange(len(query) + 1, dtype=np.int64) * width, rows_index.astype(np.int64).ravel(),
+                       rows_weight.ravel(), tri.n, width)
+    offsets = np.zeros(len(query) + 1, dtype=np.int64)
+    np.cumsum(count, out=offsets[1:])
+    return Weights(offsets, rows_index[used].astype(np.int64), rows_weight[used], tri.n)
+
+
+def refresh_rows(w: Weights, rows: np.ndarray, tri, query, start_triangles, mode=LAPLACE) -> Weights:
+    """The fixed-width weights `w` with the given rows computed again for the query points (one per
+    row), in place; a new, wider Weights of all rows when a row now has more neighbours than fit."""
+    count, rows_index, rows_weight = _weight_rows(tri, query, start_triangles, mode)
+    width = rows_index.shape[1]
+    if width > w.width:
+        return None
+    _pad(rows_index, rows_weight, np.arange(width)[None, :] < count[:, None])
+    index, weight = w.index.reshape(-1, w.width), w.weight.reshape(-1, w.width)
+    index[rows, :width], weight[rows, :width] = rows_index, rows_weight
+    index[rows, width:], weight[rows, width:] = rows_index[:, :1], 0.0
+    return w
+
+
+def stale_rows(w: Weights, position, basis, limit: float, simplices):
+    """(moved, rows): the nodes further than `limit` (in x or y) from `basis`, and the rows of the
+    fixed-width weights `w` that name one of them or one of their Delaunay neighbours."""
+    return _stale_rows(position, basis, float(limit), simplices, w.index, w.width)
+
+
+@njit(cache=True)
+def _stale_rows(position, basis, limit, simplices, index, width):
+    n = position.shape[0]
+    moved = np.zeros(n, dtype=np.bool_)
+    near = np.zeros(n, dtype=np.bool_)
+    rows = np.empty(index.shape[0] // width, dtype=np.int64)
+    count = 0
+    for i in range(n):
+        moved[i] = abs(position[i, 0] - basis[i, 0]) > limit or abs(position[i, 1] - basis[i, 1]) > limit
+        count += moved[i]
+    if count == 0:
+        return moved, rows[:0]
+    for t in range(simplices.shape[0]):
+        a, b, c = simplices[t, 0], simplices[t, 1], simplices[t, 2]
+        if moved[a] or moved[b] or moved[c]:
+            near[a] = near[b] = near[c] = True
+    count = 0
+    for q in range(rows.shape[0]):
+        for k in range(q * width, (q + 1) * width):
+            if near[index[k]]:
+                rows[count] = q
+                count += 1
+                break
+    return moved, rows[:count]
+
+
+def _pad(rows_index, rows_weight, used) -> None:
+    """Unused entries: weight 0 on the row's first node (no node the row does not already name)."""
+    rows_index[:] = np.where(used, rows_index, rows_index[:, :1])
+    rows_weight[~used] = 0.0
+
+
+def _weight_rows(tri, query, start_triangles, mode):
+    """(count, index rows, weight rows) of the query points, rows at least WIDTH wide."""
     query = np.ascontiguousarray(query, dtype=float)
     start = np.ascontiguousarray(start_triangles)
     count = np.zeros(len(query), dtype=np.int64)
@@ -444,12 +516,8 @@ def weights(tri, query, start_triangles, mode=LAPLACE) -> Weights:
         if failed:
             raise RuntimeError(f"natural-neighbour interpolation failed at {failed} point(s)")
         if count.max(initial=0) <= width:
-            break
+            return count, rows_index, rows_weight
         width = int(count.max())
-    offsets = np.zeros(len(query) + 1, dtype=np.int64)
-    np.cumsum(count, out=offsets[1:])
-    used = np.arange(width)[None, :] < count[:, None]   # row-major: each point's weights in order
-    return Weights(offsets, rows_index[used].astype(np.int64), rows_weight[used], tri.n)
 
 
 def merge_weights(n_points: int, *parts, n_nodes: int) -> Weights:

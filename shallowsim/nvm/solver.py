@@ -69,14 +69,16 @@ from . import remap, walls
 from .adapt import distance_ratio, merge_and_split
 from .buffers import NodeBuffers
 from .forces import edge_midpoints, green_gradient, limited_gradients, vertex_forces, vertex_relaxation, viscous_forces
-from .interpolation import LAPLACE, SIBSON, interpolate_fields, merge_weights, weights
+from .interpolation import (LAPLACE, SIBSON, interpolate_fields, merge_weights, refresh_rows, stale_rows,
+                            weights)
 from .masscells import MassCells
 from .parameters import NVMParameters
 from .seeding import seed_nodes
 from .wetedge import first_mass_cells, remap_wet_edge
 
-# the vertices' natural-neighbour weights are computed again once a node has moved this many spacings
-# (they were a third of a 10k channel run's time; every step -> about every 4th: E1 0.0410 -> 0.0406)
+# a vertex's natural-neighbour weights are computed again once one of its nodes has moved this many
+# spacings since (they were a third of a 10k channel run's time; every step -> about every 4th: E1
+# 0.0410 -> 0.0406); only the rows near moved nodes are, so every row's nodes stay within this distance
 WEIGHTS_REFRESH = 0.25
 
 
@@ -106,7 +108,7 @@ class NVMSolver(Method):
         self._weights_basis = None   # (mass cells, node positions) the vertex weights were computed for
         self.wet_edge = False       # dry land in the domain: the mass cells end at a wet edge
         self.counts = {"remaps": 0, "triangulations": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0,
-                       "vertex_weights": 0}
+                       "vertex_weights": 0, "vertex_weight_rows": 0}
         self._prev_position = None
         self._relaxation = None     # (mass cells, time, vertex velocity) of the last evaluation (nvm.relax)
 
@@ -186,16 +188,36 @@ class NVMSolver(Method):
             self.counts["qhull_rebuilds"] += int(rebuilt)
         self.cells = geo.voronoi_cells(self.tri, self.packed, self.spacing)
 
-    def _weights_stale(self, state, mass) -> bool:
-        """Whether the vertices' interpolation weights need computing again: new mass cells, or a node
-        moved more than WEIGHTS_REFRESH spacings since they were computed. Between refreshes the cells
-        follow the nodes by the same partition of unity, and the vertex forces go back to the nodes by
-        the weights that moved the vertices (the compatible form's balance of work)."""
+    def _refresh_weights(self, state, mass) -> None:
+        """The vertices' interpolation weights, computed again where they have gone stale: all of them
+        for new mass cells, else the rows of the vertices near a node that has moved more than half of
+        WEIGHTS_REFRESH spacings since its rows were computed (a node's old positions are at most that
+        far behind, so no row is older than WEIGHTS_REFRESH spacings). Near: the row holds the node or a
+        Delaunay neighbour of it, which is where the node can have become a natural neighbour. Between
+        refreshes the cells follow the nodes by the same partition of unity, and the vertex forces go
+        back to the nodes by the weights that moved the vertices (the compatible form's balance of work)."""
         basis = self._weights_basis
-        if basis is None or basis[0] is not mass or basis[1].shape != state.position.shape:
-            return True
-        moved = np.max(np.abs(state.position - basis[1])) if state.n else 0.0
-        return moved > WEIGHTS_REFRESH * self.spacing
+        start = self._start_triangles(mass.hint_node)
+        if (basis is None or basis[0] is not mass or basis[1].shape != state.position.shape
+                or self.vertex_weights.width is None):
+            self.vertex_weights = weights(self.tri, mass.vertices, start, self.mode, fixed_width=True)
+            self._weights_basis = (mass, state.position.copy())
+            self.counts["vertex_weights"] += 1
+            return
+        kept = self.vertex_weights
+        moved, rows = stale_rows(kept, state.position, basis[1], 0.5 * WEIGHTS_REFRESH * self.spacing,
+                                 self.tri.simplices)
+        if len(rows) == 0:
+            return
+        refreshed = None
+        if len(rows) <= len(mass.vertices) // 2:   # else one pass over all is as cheap
+            refreshed = refresh_rows(kept, rows, self.tri, mass.vertices[rows], start[rows], self.mode)
+        if refreshed is None:
+            refreshed = weights(self.tri, mass.vertices, start, self.mode, fixed_width=True)
+        self.vertex_weights = refreshed
+        basis[1][moved] = state.position[moved]
+        self.counts["vertex_weights"] += 1
+        self.counts["vertex_weight_rows"] += len(rows)
 
     def _start_triangles(self, nodes: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.maximum(self.tri.node_tri[nodes], 0))
@@ -213,11 +235,7 @@ class NVMSolver(Method):
             state.volume[buffered] = state.depth[buffered] * areas[buffered]
         mass = self.mass
         if mass.free is None or not np.any(mass.free):
-            if self._weights_stale(state, mass):
-                self.vertex_weights = weights(self.tri, mass.vertices, self._start_triangles(mass.hint_node),
-                                              self.mode)
-                self._weights_basis = (mass, state.position.copy())
-                self.counts["vertex_weights"] += 1
+            self._refresh_weights(state, mass)
             return
         self._weights_basis = None   # at a wet edge the free vertices follow their owners: every step
         parts, by_owners = [mass.free_weights], mass.free
