@@ -45,6 +45,7 @@ CASES = {
 VARIANTS = {"sph+muscl": ("sph", ["sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.5",
                                   "sph.kernel=cubic_spline"]),
             "sph+area": ("sph", ["sph.initial_mass=area", "sph.seeding=lattice"]),
+            "sph+c2": ("sph", ["sph.kernel=wendland_c2", "sph.smoothing=1.6"]),   # the default before C4
             "sph+switch": ("sph", ["sph.viscosity_switch=0.02"]),
             "nvm+relax": ("nvm", ["nvm.relax=1"])}
 

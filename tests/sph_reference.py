@@ -34,6 +34,13 @@ def kernel(kind: str, r: np.ndarray, l, dim: int, kappa: float = 2.0):
             norm, f, df = 5 / 8, t ** 3 * (1.5 * q + 1), -3 * q * t ** 2
         else:
             norm, f, df = 7 / (4 * math.pi), t ** 4 * (2 * q + 1), -5 * q * t ** 3
+    elif kind == "wendland_c4":
+        t = np.clip(1 - q / 2, 0, None)
+        if dim == 1:
+            norm, f, df = 3 / 4, t ** 5 * (1 + 2.5 * q + 2 * q ** 2), -3.5 * q * t ** 4 * (1 + 2 * q)
+        else:
+            norm, f, df = 9 / (4 * math.pi), t ** 6 * (1 + 3 * q + 35 / 12 * q ** 2), \
+                -14 / 3 * q * t ** 5 * (1 + 2.5 * q)
     else:
         raise ValueError(kind)
     return norm * f / l ** dim, norm * df / l ** (dim + 1)

@@ -238,7 +238,7 @@ def test_unknown_key_without_close_match_lists_valid_keys():
 @pytest.mark.parametrize("key, value, suggestion", [
     ("method", "sphh", "sph"),
     ("particles.layout", "hexx", "hex"),
-    ("sph.kernel", "wendland", "wendland_c2"),
+    ("sph.kernel", "wendlnd_c2", "wendland_c2"),
     ("sph.viscosity", "monagan", "monaghan"),
     ("sph.correction", "partal", "partial"),
     ("sph.smoothing_length", "fixd", "fixed"),

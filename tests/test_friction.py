@@ -73,7 +73,7 @@ def test_sph_1d_uniform_flow_decays_as_manning_law():
     assert err_nominal < 1e-3                               # measured 5.9e-4
 
 
-@pytest.mark.parametrize("dt", [0.2, 0.1])
+@pytest.mark.parametrize("dt", [0.15, 0.1])   # 0.2 s is past Wendland C4's limit here (0.185 runs, 0.2 not)
 def test_sph_1d_positions_are_second_order_in_dt(dt):
     """Strang splitting: the displacement error is the midpoint rule's, dt² k (u0² - u²) / 24. (With
     the friction applied once after the step it was dt (u0 - u) / 2: 0.013 m at dt = 0.1 s, 8000x more.)"""

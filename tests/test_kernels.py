@@ -7,10 +7,10 @@ from scipy.integrate import quad
 
 from shallowsim.sph import kernels as K
 
-ALL = ["gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2"]
+ALL = ["gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2", "wendland_c4"]
 # (kernel, kappa): the Gaussians at the source's kappa = 2 and at kappa = 3; kappa is ignored by the compact kernels
 CASES = [("gaussian", 2.0), ("gaussian", 3.0), ("gaussian_truncated", 2.0), ("gaussian_truncated", 3.0),
-         ("cubic_spline", 2.0), ("wendland_c2", 2.0)]
+         ("cubic_spline", 2.0), ("wendland_c2", 2.0), ("wendland_c4", 2.0)]
 L = 0.625  # smoothing length, not 1, but exact in binary so that r = kappa * L gives q = kappa exactly
 
 
@@ -30,6 +30,7 @@ def test_supports():
     assert K.support(K.GAUSSIAN_TRUNCATED, 3.0) == 3.0
     assert K.support(K.CUBIC_SPLINE, 3.0) == 2.0
     assert K.support(K.WENDLAND_C2, 3.0) == 2.0
+    assert K.support(K.WENDLAND_C4, 3.0) == 2.0
     assert K.shift(K.GAUSSIAN, 2.0) == pytest.approx(math.exp(-4.0), rel=1e-15)
     assert K.shift(K.GAUSSIAN_TRUNCATED, 2.0) == 0.0
     assert K.shift(K.CUBIC_SPLINE, 2.0) == 0.0
@@ -127,6 +128,13 @@ def test_closed_forms():
     assert np.allclose(W("wendland_c2", r, 1, 2.0)[0], 5 / 8 * t**3 * (1.5 * q + 1) / L, rtol=1e-13, atol=0)
     assert np.allclose(W("wendland_c2", r, 2, 2.0)[0], 7 / (4 * math.pi) * t**4 * (2 * q + 1) / L**2,
                        rtol=1e-13, atol=0)
+    # Wendland C4 in s = r / (2 l): 3 / (2 H) (1 - s)^5 (1 + 5 s + 8 s^2) in 1D, 9 / (pi H^2) (1 - s)^6
+    # (1 + 6 s + 35 s^2 / 3) in 2D, H = 2 l
+    s = q / 2
+    assert np.allclose(W("wendland_c4", r, 1, 2.0)[0], 3 / (4 * L) * (1 - s)**5 * (1 + 5 * s + 8 * s**2),
+                       rtol=1e-13, atol=0)
+    assert np.allclose(W("wendland_c4", r, 2, 2.0)[0],
+                       9 / (4 * math.pi * L**2) * (1 - s)**6 * (1 + 6 * s + 35 / 3 * s**2), rtol=1e-13, atol=0)
     g = np.exp(-q**2) - math.exp(-4.0)
     n1 = 1 / (math.sqrt(math.pi) * math.erf(2.0) - 4 * math.exp(-4.0))
     assert np.allclose(W("gaussian", r, 1, 2.0)[0], n1 * g / L, rtol=1e-9, atol=0)

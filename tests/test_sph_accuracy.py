@@ -76,8 +76,8 @@ def test_summed_depth_is_the_initial_depth_on_every_bundled_case(name, layout):
     """With sph.initial_mass: fit the seeded state's summed depth is the case's initial depth to 1e-6
     (measured <= 1e-11) at every particle whose support spans no jump of the free surface, no cliff of
     water over dry land and no open edge's buffer (there no positive masses match; on a sloping
-    shoreline, thacker_planar at 1500 particles, that is 40 % of them). Plain cell volumes are 0.17 %
-    (1D) to 0.4 % (2D) high, more on clipped cells."""
+    shoreline, thacker_planar at 1500 particles, that is 40 % of them). Plain cell volumes sum 0.034 %
+    (1D) to 0.2 % (2D) high with the default Wendland C4 (C2: 0.17 % to 0.42 %), more on clipped cells."""
     overrides = [*_small(name), f"particles.layout={layout}", *ACCURATE]
     case, state, solver, initial = seeded(name, *overrides)
     seeded_n = len(initial)   # buffer particles beyond open edges are appended by initialise
@@ -88,7 +88,7 @@ def test_summed_depth_is_the_initial_depth_on_every_bundled_case(name, layout):
     assert np.mean(exact) >= (0.5 if name.startswith("thacker") else 0.8)
     assert np.all(state.volume > 0)
     plain = seeded(name, *overrides, "sph.initial_mass=area")[1]
-    assert np.max(np.abs(plain.depth[:seeded_n][exact] / expected[exact] - 1.0)) > 1e-3
+    assert np.max(np.abs(plain.depth[:seeded_n][exact] / expected[exact] - 1.0)) > 2e-4
 
 
 def test_lake_at_rest_over_the_stagnation_bed_with_fitted_masses():

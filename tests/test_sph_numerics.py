@@ -42,7 +42,7 @@ def build(dim, params, bed=None, **kw):
     return state, solver
 
 
-KERNELS = ["gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2"]
+KERNELS = ["gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2", "wendland_c4"]
 
 
 @pytest.mark.parametrize("dim", [1, 2])

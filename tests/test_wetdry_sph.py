@@ -92,11 +92,12 @@ def test_ritter_depth_error(ritter_runs):
 
 
 def test_ritter_front_particles_keep_sane_smoothing_lengths(ritter_runs):
-    """The thin tip particles' l = 1.6 m / h grows (about 57 m at the tip at dx = 1), but stays finite and
-    follows their spacing: the neighbour list and the time step cope (the run completes, dt > 0)."""
+    """The thin tip particles' l = smoothing x m / h grows (about 57 m at the tip at dx = 1), but stays finite
+    and follows their spacing: the neighbour list and the time step cope (the run completes, dt > 0)."""
     prep = ritter_runs[1.0]["prep"]
     l = prep.state.arrays["smoothing_length"]
-    assert np.all(np.isfinite(l)) and l.min() == pytest.approx(1.6, rel=0.05) and l.max() < 100.0
+    smoothing = prep.method.params.smoothing
+    assert np.all(np.isfinite(l)) and l.min() == pytest.approx(smoothing, rel=0.05) and l.max() < 100.0
     assert prep.method.stable_dt(prep.state, 0.4) > 0.01
 
 

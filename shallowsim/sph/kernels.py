@@ -15,12 +15,14 @@ GAUSSIAN = 0            # Gaussian shifted to zero at q = kappa and renormalised
 GAUSSIAN_TRUNCATED = 1  # the source's Gaussian (5.32), cut at kappa, not renormalised
 CUBIC_SPLINE = 2        # standard normalised M4 cubic spline, support 2 (SPEC §2 [resolved])
 WENDLAND_C2 = 3         # Wendland C2, support 2
+WENDLAND_C4 = 4         # Wendland C4, support 2
 
 KERNELS = {
     "gaussian": GAUSSIAN,
     "gaussian_truncated": GAUSSIAN_TRUNCATED,
     "cubic_spline": CUBIC_SPLINE,
     "wendland_c2": WENDLAND_C2,
+    "wendland_c4": WENDLAND_C4,
 }
 
 
@@ -42,6 +44,8 @@ def normalisation(kind: int, dim: int, kappa: float) -> float:
         return 2.0 / 3.0 if dim == 1 else 10.0 / (7.0 * math.pi)
     if kind == WENDLAND_C2:
         return 5.0 / 8.0 if dim == 1 else 7.0 / (4.0 * math.pi)
+    if kind == WENDLAND_C4:
+        return 3.0 / 4.0 if dim == 1 else 9.0 / (4.0 * math.pi)
     raise ValueError(f"unknown kernel {kind}")
 
 
@@ -87,6 +91,12 @@ def kernel_q2(kind, q2, dim, support, shift):
         t = 2.0 - q
         return 0.25 * t * t * t, -0.75 * t * t / q
     t = 1.0 - 0.5 * q
+    if kind == WENDLAND_C4:   # t = 1 - q/2: 1D t^5 (1 + 5q/2 + 2q^2), 2D t^6 (1 + 3q + 35q^2/12)
+        t2 = t * t
+        t4 = t2 * t2
+        if dim == 1:
+            return t4 * t * (1.0 + q * (2.5 + 2.0 * q)), -3.5 * t4 * (1.0 + 2.0 * q)
+        return t4 * t2 * (1.0 + q * (3.0 + (35.0 / 12.0) * q)), -(14.0 / 3.0) * t4 * t * (1.0 + 2.5 * q)
     if dim == 1:
         return t * t * t * (1.5 * q + 1.0), -3.0 * t * t
     t3 = t * t * t
@@ -108,6 +118,12 @@ def kernel_f_qdf(kind, q2, dim, support, shift):
         return (0.25 * outer * outer * outer - inner * inner * inner,
                 q * (3.0 * inner * inner - 0.75 * outer * outer))
     t = max(1.0 - 0.5 * q, 0.0)
+    if kind == WENDLAND_C4:
+        t2 = t * t
+        t4 = t2 * t2
+        if dim == 1:
+            return t4 * t * (1.0 + q * (2.5 + 2.0 * q)), -3.5 * t4 * (1.0 + 2.0 * q) * q2
+        return t4 * t2 * (1.0 + q * (3.0 + (35.0 / 12.0) * q)), -(14.0 / 3.0) * t4 * t * (1.0 + 2.5 * q) * q2
     if dim == 1:
         return t * t * t * (1.5 * q + 1.0), -3.0 * t * t * q2
     t3 = t * t * t

@@ -9,13 +9,13 @@ from dataclasses import dataclass
 
 from ..validation import option_choice, option_flag, option_number
 
-KERNEL_NAMES = ("gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2")
+KERNEL_NAMES = ("gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2", "wendland_c4")
 
 
 @dataclass
 class SPHParameters:
-    kernel: str = option_choice("wendland_c2", KERNEL_NAMES)
-    smoothing: float = option_number(1.6, minimum=0.5, maximum=6.0,
+    kernel: str = option_choice("wendland_c4", KERNEL_NAMES)
+    smoothing: float = option_number(1.8, minimum=0.5, maximum=6.0,
                                      help="l = smoothing x spacing (x (volume/depth)^(1/dim) when variable)")
     kappa: float = option_number(2.0, minimum=1.0, maximum=5.0, help="Gaussian cut-off radius in units of l")
     smoothing_length: str = option_choice("variable", ("variable", "fixed"))
