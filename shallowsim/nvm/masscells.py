@@ -382,22 +382,26 @@ def _owner_at(points, origin, size, n_bucket, first, bucket_poly, poly_vert, ver
 
 
 @njit(cache=True)
-def _move(vertices, kind, displacement, domain_vertices):
+def onto_edge(x, y, domain_vertices, k, margin):
+    """The point of domain edge k nearest (x, y), kept `margin` (a fraction of the edge) off its ends."""
     m = domain_vertices.shape[0]
+    ax, ay = domain_vertices[k, 0], domain_vertices[k, 1]
+    ex, ey = domain_vertices[(k + 1) % m, 0] - ax, domain_vertices[(k + 1) % m, 1] - ay
+    t = ((x - ax) * ex + (y - ay) * ey) / (ex * ex + ey * ey)
+    t = min(max(t, margin), 1.0 - margin)
+    return ax + t * ex, ay + t * ey
+
+
+@njit(cache=True)
+def _move(vertices, kind, displacement, domain_vertices):
     for v in range(vertices.shape[0]):
         k = kind[v]
         if k == CORNER:
             continue
         dx, dy = displacement[v, 0], displacement[v, 1]
         if k >= 0:   # slide: keep the tangential part and stay on the edge segment
-            ax, ay = domain_vertices[k, 0], domain_vertices[k, 1]
-            ex = domain_vertices[(k + 1) % m, 0] - ax
-            ey = domain_vertices[(k + 1) % m, 1] - ay
-            e2 = ex * ex + ey * ey
-            t = ((vertices[v, 0] + dx - ax) * ex + (vertices[v, 1] + dy - ay) * ey) / e2
-            t = min(max(t, 1e-9), 1.0 - 1e-9)
-            vertices[v, 0] = ax + t * ex
-            vertices[v, 1] = ay + t * ey
+            vertices[v, 0], vertices[v, 1] = onto_edge(vertices[v, 0] + dx, vertices[v, 1] + dy, domain_vertices,
+                                                       k, 1e-9)
         else:
             vertices[v, 0] += dx
             vertices[v, 1] += dy

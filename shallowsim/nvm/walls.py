@@ -11,7 +11,7 @@ from numba import njit
 
 from ..geometry import Domain, points_in_polygon
 from ..state import BUFFER_IN, BUFFER_OUT, FLUID, ON_WALL
-from .masscells import CORNER, INTERIOR, vertex_kinds
+from .masscells import CORNER, INTERIOR, onto_edge, vertex_kinds
 
 INTERIOR_NODE = INTERIOR   # node_kind of a node off the walls
 CORNER_NODE = CORNER       # ... of a node at a domain corner; k >= 0: slides along edge k
@@ -64,19 +64,13 @@ def _slide(vectors, node_kind, vertices, along_x_only):
 @njit(cache=True)
 def _project_onto_walls(position, node_kind, corner_position, vertices):
     """Wall nodes to the nearest point of their segment, kept off its ends; corners to their place."""
-    m = vertices.shape[0]
     for i in range(position.shape[0]):
         k = node_kind[i]
         if k == CORNER_NODE:
             position[i, 0] = corner_position[i, 0]
             position[i, 1] = corner_position[i, 1]
         elif k >= 0:
-            ax, ay = vertices[k, 0], vertices[k, 1]
-            ex, ey = vertices[(k + 1) % m, 0] - ax, vertices[(k + 1) % m, 1] - ay
-            t = ((position[i, 0] - ax) * ex + (position[i, 1] - ay) * ey) / (ex * ex + ey * ey)
-            t = min(max(t, 1e-6), 1.0 - 1e-6)
-            position[i, 0] = ax + t * ex
-            position[i, 1] = ay + t * ey
+            position[i, 0], position[i, 1] = onto_edge(position[i, 0], position[i, 1], vertices, k, 1e-6)
 
 
 def boundary_codes(node_kind: np.ndarray, frame_of: np.ndarray, frame_kinds: list[str]) -> np.ndarray:
