@@ -77,7 +77,7 @@ def test_summed_depth_is_the_initial_depth_on_every_bundled_case(name, layout):
     (measured <= 1e-11) at every particle whose support spans no jump of the free surface, no cliff of
     water over dry land and no open edge's buffer (there no positive masses match; on a sloping
     shoreline, thacker_planar at 1500 particles, that is 40 % of them). Plain cell volumes sum 0.034 %
-    (1D) to 0.2 % (2D) high with the default Wendland C4 (C2: 0.17 % to 0.42 %), more on clipped cells."""
+    (1D) to 0.09 % (2D) high with the default Wendland C4 (C2: 0.17 % to 0.42 %), more on clipped cells."""
     overrides = [*_small(name), f"particles.layout={layout}", *ACCURATE]
     case, state, solver, initial = seeded(name, *overrides)
     seeded_n = len(initial)   # buffer particles beyond open edges are appended by initialise
