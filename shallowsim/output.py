@@ -309,9 +309,10 @@ class SeriesWriter:
         renamed into place, data first; all in the folder `folder` (a descriptor, closed here)."""
         steps = self._steps + [step]
         made = [(tmp.name, final.name) for tmp, final in staged]
-        what = f"writing {made[0][1]}" if made else "writing"
+        what = "writing"
         try:
-            for tmp, _ in made:
+            for tmp, final in made:
+                what = f"writing {final}"
                 fd = os.open(tmp, os.O_RDWR, dir_fd=folder)
                 try:
                     os.fsync(fd)
