@@ -466,7 +466,7 @@ def refresh_rows(w: Weights, rows: np.ndarray, tri, query, start_triangles, mode
 
 def stale_rows(w: Weights, position, basis, limit: float, simplices):
     """(moved, rows): the nodes further than `limit` (in x or y) from `basis`, and the rows of the
-    fixed-width weights `w` that name one of them or one of their Delaunay neighbours."""
+    fixed-width weights `w` that name one of them or a node within two Delaunay edges of one."""
     return _stale_rows(position, basis, float(limit), simplices, w.index, w.width)
 
 
@@ -482,10 +482,13 @@ def _stale_rows(position, basis, limit, simplices, index, width):
         count += moved[i]
     if count == 0:
         return moved, rows[:0]
-    for t in range(simplices.shape[0]):
-        a, b, c = simplices[t, 0], simplices[t, 1], simplices[t, 2]
-        if moved[a] or moved[b] or moved[c]:
-            near[a] = near[b] = near[c] = True
+    near[:] = moved
+    for _ in range(2):   # two rings: with one, the strong dam break's profile rings (TV 13 -> 18)
+        ring = near.copy()
+        for t in range(simplices.shape[0]):
+            a, b, c = simplices[t, 0], simplices[t, 1], simplices[t, 2]
+            if ring[a] or ring[b] or ring[c]:
+                near[a] = near[b] = near[c] = True
     count = 0
     for q in range(rows.shape[0]):
         for k in range(q * width, (q + 1) * width):

@@ -193,7 +193,8 @@ class NVMSolver(Method):
         for new mass cells, else the rows of the vertices near a node that has moved more than half of
         WEIGHTS_REFRESH spacings since its rows were computed (a node's old positions are at most that
         far behind, so no row is older than WEIGHTS_REFRESH spacings). Near: the row holds the node or a
-        Delaunay neighbour of it, which is where the node can have become a natural neighbour. Between
+        node within two Delaunay edges of it (one edge, where the node can have become a natural
+        neighbour, left rows stale enough to ring behind the 10 m / 1 m bore). Between
         refreshes the cells follow the nodes by the same partition of unity, and the vertex forces go
         back to the nodes by the weights that moved the vertices (the compatible form's balance of work)."""
         basis = self._weights_basis
