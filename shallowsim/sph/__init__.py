@@ -17,13 +17,12 @@ from ..boundaries import OpenEdges
 from ..method import MethodSpec
 from ..validation import fail
 from .kernels import KERNELS, support
-from .parameters import PRESETS, SPHParameters
+from .parameters import LIST_GROWTH, PRESETS, SPHParameters
 
 # peak bytes per particle of whole runs (benchmarks/bench_memory.py, default settings, 46 neighbour
 # candidates in 2D): 920 at 1e4 particles, 800 at 1e5, 560 at 4e5; state and integrator copies
 # plus 12 bytes per candidate of the neighbour list and its pair loops, with a margin
 _BYTES_BASE, _BYTES_PER_CANDIDATE = 500.0, 14.0
-_LIST_GROWTH = 1.2   # as solver._GROWTH: variable l may grow this much before the list is rebuilt
 _MANY_WALLS = 200    # wall edges beyond which the ghosts' per-edge loop dominates a step (0.25 ms per edge measured)
 
 
@@ -65,7 +64,7 @@ class SPHSpec(MethodSpec):
 
     def bytes_per_particle(self, case) -> float:
         params = case.parameters
-        reach = support(KERNELS[params.kernel], params.kappa) * params.smoothing * _LIST_GROWTH
+        reach = support(KERNELS[params.kernel], params.kappa) * params.smoothing * LIST_GROWTH
         candidates = math.pi * reach * reach if case.dim == 2 else 2.0 * reach
         return _BYTES_BASE + _BYTES_PER_CANDIDATE * candidates
 

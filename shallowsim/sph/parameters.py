@@ -11,6 +11,11 @@ from ..validation import option_choice, option_flag, option_number
 
 KERNEL_NAMES = ("gaussian", "gaussian_truncated", "cubic_spline", "wendland_c2", "wendland_c4")
 
+# variable l may grow by this factor within one evaluation before the neighbour list is rebuilt: the
+# list holds every pair within LIST_GROWTH x support, so its size and the pair loops' work grow as its
+# square (1.2 -> 1.1: the channel at 30k 11 % faster, 0-2 more rebuilds a run, same answers)
+LIST_GROWTH = 1.1
+
 
 @dataclass
 class SPHParameters:

@@ -22,13 +22,12 @@ from ..method import Method, describe_particle
 from . import kernels, pairs, walls
 from .buffers import ParticleBuffers
 from .seeding import initial_surface, seed
-from .parameters import SPHParameters
+from .parameters import LIST_GROWTH, SPHParameters
 from .neighbours import build_grid, neighbour_list, row_bands
 
 _FORMS = {"conservative": pairs.CONSERVATIVE, "balanced": pairs.BALANCED, "source": pairs.SOURCE}
 _VISCOSITIES = {"riemann": pairs.RIEMANN, "monaghan": pairs.MONAGHAN}
 _CORRECTIONS = {"none": pairs.NO_CORRECTION, "partial": pairs.PARTIAL, "full": pairs.FULL}
-_GROWTH = 1.2   # variable l may grow by this factor within one evaluation before the list is rebuilt
 DIRECT_LIMIT = 20000   # mass fit: sparse LU up to this many unknowns, an iterative solve above
 FIT_RANGE = 10.0   # a fitted mass further than this factor from its cell's water takes the natural mass
 SHORE_FLOOR = 1e-6   # smallest fitted mass over the natural one (0 after underflow on thacker_planar hex)
@@ -303,7 +302,7 @@ class SPHSolver(Method):
         return self.support * float(np.max(l_search[near])) if np.any(near) else 0.0
 
     def _neighbourhood(self, state, velocity) -> _Work:
-        margin = _GROWTH if self.variable else 1.0
+        margin = LIST_GROWTH if self.variable else 1.0
         smoothing_length = state.arrays["smoothing_length"]
         l_search = margin * smoothing_length
         reach = self._ghost_reach(state, l_search)
