@@ -42,8 +42,9 @@ CASES = {
 
 
 # named variants of a method (--methods sph sph+muscl): the method and the settings they add
-VARIANTS = {"sph+muscl": ("sph", ["sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.5",
-                                  "sph.kernel=cubic_spline"]),
+VARIANTS = {"sph+muscl": ("sph", ["sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.4"]),
+            "sph+muscl_cubic": ("sph", ["sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.5",
+                                        "sph.kernel=cubic_spline"]),
             "sph+area": ("sph", ["sph.initial_mass=area", "sph.seeding=lattice"]),
             "sph+c2": ("sph", ["sph.kernel=wendland_c2", "sph.smoothing=1.6"]),   # the default before C4
             "sph+switch": ("sph", ["sph.viscosity_switch=0.02"]),

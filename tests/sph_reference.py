@@ -82,10 +82,10 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
     lbar = 0.5 * (li + lj)
     eps_abs = eps * lbar
     vr = np.sum((vel[real][:, None, :] - vel[None, :, :]) * d, axis=2)
-    if viscosity == "riemann":
-        pi = -alpha * 0.5 * (ci + cj) * vr / np.sqrt(r2 + eps_abs ** 2)
+    mu = lbar * vr / (r2 + eps_abs ** 2)
+    if viscosity == "riemann":   # linear in the jump both ways, the quadratic term on approach only
+        pi = -alpha * 0.5 * (ci + cj) * vr / np.sqrt(r2 + eps_abs ** 2) + np.where(vr < 0, beta * mu ** 2, 0.0)
     else:
-        mu = lbar * vr / (r2 + eps_abs ** 2)
         pi = np.where(vr < 0, -alpha * 0.5 * (ci + cj) * mu + beta * mu ** 2, 0.0)
     if jump_switch > 0:
         pi = pi * np.minimum(1.0, np.abs(hi - hj) / (jump_switch * 0.5 * (hi + hj)))

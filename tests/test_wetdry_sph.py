@@ -134,10 +134,14 @@ def shoreline_history(name, overrides):
     return case, prep, np.array(rows)
 
 
-def test_beach_runup_bore_climbs_and_returns():
+@pytest.mark.parametrize("settings", [[], ["sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.4"]],
+                         ids=["default", "muscl_riemann"])
+def test_beach_runup_bore_climbs_and_returns(settings):
     """The bundled case: a 1 m reservoir (x < 50) released into still water 0.5 m deep that meets a
-    1/20 beach at x = 110. The shoreline (the farthest particle) waits, climbs, and runs back."""
-    case, prep, h = shoreline_history("beach_runup_sph", [])
+    1/20 beach at x = 110. The shoreline (the farthest particle) waits, climbs, and runs back. With the
+    Riemann viscosity too: the case's quadratic term (beta 2) keeps the backwash's light particles off
+    the heavier water (without it, as before the term applied to Riemann, dt collapsed at t = 20.8 s)."""
+    case, prep, h = shoreline_history("beach_runup_sph", settings)
     t, z = h[:, 0], h[:, 2]
     assert case.dim == 1 and prep.method.momentum == "balanced"
     before = t < 18.0                                            # the bore arrives at about 20 s

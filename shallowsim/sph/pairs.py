@@ -305,6 +305,9 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
                         vr = _reconstructed_jump(vr, dx, dy, vel_grad, i, j)
                     if viscosity == RIEMANN:
                         pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * vr / math.sqrt(r2 + eps_rel2 * lsum * lsum)
+                        if vr < 0.0 and beta > 0.0:   # Monaghan's quadratic term keeps approaching pairs apart
+                            mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
+                            pi_ij += beta * mu * mu
                     elif vr < 0.0:
                         mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
                         pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * mu + beta * mu * mu

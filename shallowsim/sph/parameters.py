@@ -27,7 +27,8 @@ class SPHParameters:
     correction: str = option_choice("none", ("none", "partial", "full"), help="Shepard correction of grad W")
     viscosity: str = option_choice("monaghan", ("monaghan", "riemann"))
     alpha: float = option_number(1.0, minimum=0, help="viscosity coefficient (Riemann: scales the source's (5.40))")
-    beta: float = option_number(0.0, minimum=0, help="Monaghan's quadratic coefficient")
+    beta: float = option_number(0.0, minimum=0, help="quadratic coefficient on approaching pairs (both "
+                                                             "viscosities; Monaghan's beta)")
     viscosity_switch: float = option_number(0.0, minimum=0, maximum=1.0,
                                             help="> 0: a pair's viscosity x min(1, its relative depth jump / "
                                                  "this); 0: always full")
