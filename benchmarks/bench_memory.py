@@ -4,7 +4,7 @@
 
 Each point runs `dambreak_channel_sph` with `particles.count=N` through the API, with its outputs
 (VTU/PVD, XDMF/HDF5, summary.json) written to a temporary folder, in a fresh process, one numba
-thread. The baseline is the process after a tiny run of the same method (interpreter, libraries,
+thread. The baseline is the process after a small run of the same method (interpreter, libraries,
 compiled kernels loaded); the figure per particle is (peak - baseline) / N. The estimate is what
 `shallowsim check` prints (`case.memory_estimate`).
 """
@@ -31,7 +31,7 @@ def _one(method: str, n: int, steps: int) -> dict:
 
     numba.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
-        warm = shallowsim.load_case("dambreak_channel_sph", {"particles.count": 400, "time.end": 0.5}, method)
+        warm = shallowsim.load_case("dambreak_channel_sph", {"particles.count": 2500, "time.end": 0.5}, method)
         shallowsim.run(warm, out=os.path.join(tmp, "warm"))
         baseline = _rss_mb()
         case = shallowsim.load_case("dambreak_channel_sph", {"particles.count": n, "time.max_steps": steps,

@@ -200,3 +200,85 @@ def test_moment_correction_gives_the_exact_gradient_at_a_free_edge(dim):
     np.testing.assert_allclose(out[True], np.tile(exact, (len(out[True]), 1)), rtol=0, atol=1e-12)
     edge_error = np.max(np.linalg.norm(out[False] - exact, axis=1)) / np.linalg.norm(exact)
     assert edge_error > 0.3                               # measured 0.55 (1D), 0.73 (2D) at the edges
+
+
+# --------------------------------------------------------------------------- neighbour lists
+def test_neighbour_lists_hold_exactly_the_pairs_within_either_radius():
+    """The bucket-grid list against all pairs: j is a neighbour of query i iff |x_i - x_j| < max(R_i, R_j),
+    on scattered points with radii varying fourfold and inactive queries. The one-pass list sized by
+    known counts (with room) is the two-pass list entry for entry; a query with less room than it
+    needs makes it report that it does not fit."""
+    from shallowsim.sph.neighbours import build_grid, neighbour_list, neighbour_list_within
+    rng = np.random.default_rng(11)
+    n = 1500
+    pos = rng.uniform(0.0, 40.0, (n, 2)) * [1.0, 0.5]
+    radius = rng.uniform(0.8, 3.2, n)
+    grid = build_grid(pos, 1.2, 2)
+    spos, srad = np.ascontiguousarray(pos[grid.order]), radius[grid.order]
+    active = rng.random(n) < 0.8
+    args = (spos, srad, active, spos, srad, grid.cell_start, grid.ncx, grid.ncy, grid.xmin, grid.ymin,
+            grid.cell_size)
+    offsets, nbr = neighbour_list(*args)
+    dist = np.linalg.norm(spos[:, None, :] - spos[None, :, :], axis=2)
+    within = dist < np.maximum(srad[:, None], srad[None, :])
+    for i in range(n):
+        found = np.sort(nbr[offsets[i]:offsets[i + 1]])
+        expected = np.flatnonzero(within[i]) if active[i] else np.empty(0, dtype=np.int64)
+        np.testing.assert_array_equal(found, expected)
+    counts = np.diff(offsets)
+    assert counts[active].min() > 1 and counts.max() > 2 * np.median(counts[active])   # really varied
+    o1, n1, fits = neighbour_list_within(*args, counts + 3)
+    assert fits
+    np.testing.assert_array_equal(o1, offsets)
+    np.testing.assert_array_equal(n1, nbr)
+    short = counts + 3
+    short[np.argmax(counts)] -= 4                                   # one query one entry short
+    assert not neighbour_list_within(*args, short)[2]
+
+
+def test_solver_lists_in_one_pass_after_the_first_and_agree():
+    """Over a run the solver builds its list in one pass (sized by the last counts) after the first, and
+    the depth it sums from it is the two-pass list's."""
+    state, solver = build(2, SPHParameters(kernel="wendland_c4", smoothing_length="variable"))
+    solver.update_depth(state)
+    assert solver.list_passes["two"] == 1 and solver.list_passes["one"] >= 1
+    one = solver.list_passes["one"]
+    state.position[:] += 0.05 * state.velocity
+    smoothing = state.arrays["smoothing_length"].copy()            # the list's radii follow them
+    work = solver.update_depth(state)
+    depth_one = state.depth.copy()
+    assert solver.list_passes == {"one": one + 1, "two": 1}
+    state.arrays["smoothing_length"][:] = smoothing
+    solver._list_counts = None                                      # forces the two-pass list
+    work_two = solver.update_depth(state)
+    assert solver.list_passes == {"one": one + 1, "two": 2}
+    np.testing.assert_array_equal(work.offsets, work_two.offsets)
+    np.testing.assert_array_equal(work.nbr, work_two.nbr)
+    np.testing.assert_allclose(state.depth, depth_one, rtol=1e-14)
+
+
+def test_pinned_rows_solve_as_the_free_subsystem():
+    """The mass fit pins its fixed particles' rows to identity in place: the whole system's solution is
+    the free subsystem's (with the fixed values moved to the right-hand side), by LU and by BiCGSTAB."""
+    from scipy.sparse import random as sparse_random, identity
+    from shallowsim.sph import solver as sph_solver
+    rng = np.random.default_rng(5)
+    n = 300
+    matrix = (sparse_random(n, n, density=0.03, random_state=7) + 4.0 * identity(n)).tocsr()
+    matrix.sum_duplicates()
+    fixed = rng.random(n) < 0.2
+    free = ~fixed
+    natural = rng.uniform(1.0, 2.0, n)
+    seeded = rng.uniform(1.0, 2.0, n)
+    sub = matrix[free]
+    expected = np.linalg.solve(sub[:, free].toarray(), seeded[free] - sub[:, fixed] @ natural[fixed])
+    sph_solver.pin_rows(matrix, np.flatnonzero(fixed))
+    assert np.all(matrix[fixed].toarray() == np.eye(n)[fixed])
+    for limit in (10 * n, 0):   # LU, then BiCGSTAB
+        old, sph_solver.DIRECT_LIMIT = sph_solver.DIRECT_LIMIT, limit
+        try:
+            x = sph_solver.solve_near(matrix, np.where(free, seeded, natural), natural)
+        finally:
+            sph_solver.DIRECT_LIMIT = old
+        np.testing.assert_allclose(x[free], expected, rtol=1e-10)
+        np.testing.assert_allclose(x[fixed], natural[fixed], rtol=1e-10)

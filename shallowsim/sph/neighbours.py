@@ -101,8 +101,8 @@ def box_gap2(x, y, gx, gy, xmin, ymin, cell_size):
 
 @njit(cache=True, inline="always")
 def _visit(xi, yi, ri, pos, radius, cell_r, cell_start, ncx, ncy, xmin, ymin, cell_size, r_max,
-           out, k):
-    """Number of neighbours of one query point; with k >= 0 also store them in out[k:]."""
+           out, k, room):
+    """Number of neighbours of one query point; with k >= 0 also store the first `room` of them in out[k:]."""
     # the cells the square [x - R, x + R] x [y - R, y + R] touches, R the largest radius that can matter
     reach = max(ri, r_max)
     gx0, gy0 = cell_of(xi - reach, yi - reach, xmin, ymin, cell_size, ncx, ncy)
@@ -121,7 +121,7 @@ def _visit(xi, yi, ri, pos, radius, cell_r, cell_start, ncx, ncy, xmin, ymin, ce
                 dy = yi - pos[j, 1]
                 rj = max(ri, radius[j])
                 if dx * dx + dy * dy < rj * rj:
-                    if k >= 0:
+                    if k >= 0 and count < room:
                         out[k + count] = j
                     count += 1
     return count
@@ -145,15 +145,50 @@ def neighbour_list(query, query_radius, active, pos, radius, cell_start, ncx, nc
     for i in prange(nq):
         if active[i]:
             counts[i + 1] = _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
-                                   ncx, ncy, xmin, ymin, cell_size, r_max, dummy, -1)
+                                   ncx, ncy, xmin, ymin, cell_size, r_max, dummy, -1, 0)
     for i in range(nq):
         counts[i + 1] += counts[i]
     neighbours = np.empty(counts[nq], dtype=np.int32)
     for i in prange(nq):
         if active[i]:
             _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
-                   ncx, ncy, xmin, ymin, cell_size, r_max, neighbours, counts[i])
+                   ncx, ncy, xmin, ymin, cell_size, r_max, neighbours, counts[i], counts[i + 1] - counts[i])
     return counts, neighbours
+
+
+@njit(cache=True, parallel=True)
+def neighbour_list_within(query, query_radius, active, pos, radius, cell_start, ncx, ncy, xmin, ymin, cell_size,
+                          room):
+    """`neighbour_list` in one pass, when each query's count is known to be at most room[i] (e.g. its count
+    at the last step with a margin): each fills a slot of that size, then the slots are closed up in place.
+    Returns (offsets, neighbours, fits); when a query had more, fits is False and the list is not usable
+    (the caller falls back to `neighbour_list`). The two-pass count then fill visits every cell twice."""
+    nq = query.shape[0]
+    cell_r = cell_maximum(radius, cell_start)
+    r_max = 0.0
+    for c in range(cell_r.shape[0]):
+        r_max = max(r_max, cell_r[c])
+    slots = np.zeros(nq + 1, dtype=np.int64)
+    for i in range(nq):
+        slots[i + 1] = slots[i] + (room[i] if active[i] else 0)
+    neighbours = np.empty(slots[nq], dtype=np.int32)
+    counts = np.zeros(nq + 1, dtype=np.int64)
+    for i in prange(nq):
+        if active[i]:
+            counts[i + 1] = _visit(query[i, 0], query[i, 1], query_radius[i], pos, radius, cell_r, cell_start,
+                                   ncx, ncy, xmin, ymin, cell_size, r_max, neighbours, slots[i], room[i])
+    fits = True
+    for i in range(nq):
+        if counts[i + 1] > slots[i + 1] - slots[i]:
+            fits = False
+        counts[i + 1] += counts[i]
+    if fits:   # slots start at or after their rows' final place: moving left in order overwrites nothing unread
+        for i in range(nq):
+            start = slots[i]
+            if start != counts[i]:
+                for k in range(counts[i + 1] - counts[i]):
+                    neighbours[counts[i] + k] = neighbours[start + k]
+    return counts, neighbours[:counts[nq]], fits
 
 
 def row_bands(grid: BucketGrid, radius_max: float) -> np.ndarray:

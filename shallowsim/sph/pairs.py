@@ -532,34 +532,44 @@ def sample_values(points, pos, mass, depth, smoothing, values, offsets, nbr, dim
 
 
 @njit(cache=True)
-def kernel_matrix(pos, smoothing, source, is_real, offsets, nbr, dim, kind, support, shift, norm):
-    """COO entries of the summation operator h_i = sum_j M_ij m_source(j), ghosts folded onto their sources.
-
-    Rows and columns are real-particle indices (`source` maps sorted positions to them).
-    """
-    count = 0
+def kernel_matrix(pos, smoothing, source, is_real, offsets, nbr, n_real, dim, kind, support, shift, norm):
+    """CSR (indptr, indices, data) of the summation operator h_i = sum_j M_ij m_source(j), ghosts folded
+    onto their sources: rows and columns are real-particle indices (`source` maps sorted positions to
+    them). Only the pairs inside the support are kept (the list holds more); a ghost and its source in
+    one row stay two entries, which scipy sums. Built in place, without COO triplets (24 bytes an entry
+    more, the fit's peak memory at 1e5 particles)."""
+    indptr = np.zeros(n_real + 1, dtype=np.int64)
     for i in range(pos.shape[0]):
         if is_real[i]:
-            count += offsets[i + 1] - offsets[i]
-    rows = np.empty(count, dtype=np.int64)
-    cols = np.empty(count, dtype=np.int64)
-    vals = np.empty(count)
-    k_out = 0
+            inv_l2 = 1.0 / (smoothing[i] * smoothing[i])
+            for k in range(offsets[i], offsets[i + 1]):
+                j = nbr[k]
+                dx = pos[i, 0] - pos[j, 0]
+                dy = pos[i, 1] - pos[j, 1]
+                if (dx * dx + dy * dy) * inv_l2 < support * support:
+                    indptr[source[i] + 1] += 1
+    for r in range(n_real):
+        indptr[r + 1] += indptr[r]
+    indices = np.empty(indptr[n_real], dtype=np.int32)
+    data = np.empty(indptr[n_real])
     for i in range(pos.shape[0]):
         if not is_real[i]:
             continue
         l = smoothing[i]
+        inv_l2 = 1.0 / (l * l)
         inv_ld = norm / ipow(l, dim)
+        fill = indptr[source[i]]
         for k in range(offsets[i], offsets[i + 1]):
             j = nbr[k]
             dx = pos[i, 0] - pos[j, 0]
             dy = pos[i, 1] - pos[j, 1]
-            f, _ = kernel_q2(kind, (dx * dx + dy * dy) / (l * l), dim, support, shift)
-            rows[k_out] = source[i]
-            cols[k_out] = source[j]
-            vals[k_out] = f * inv_ld
-            k_out += 1
-    return rows, cols, vals
+            q2 = (dx * dx + dy * dy) * inv_l2
+            if q2 < support * support:
+                f, _ = kernel_q2(kind, q2, dim, support, shift)
+                indices[fill] = source[j]
+                data[fill] = f * inv_ld
+                fill += 1
+    return indptr, indices, data
 
 
 @njit(cache=True, parallel=True)

@@ -14,8 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix, diags
-from scipy.sparse.linalg import bicgstab, spsolve
+from scipy.sparse import csr_matrix
+from scipy.sparse.linalg import LinearOperator, bicgstab, spsolve
 
 from ..geometry import Domain
 from ..method import Method, describe_particle
@@ -23,26 +23,40 @@ from . import kernels, pairs, walls
 from .buffers import ParticleBuffers
 from .seeding import initial_surface, seed
 from .parameters import LIST_GROWTH, SPHParameters
-from .neighbours import build_grid, neighbour_list, row_bands
+from .neighbours import build_grid, neighbour_list, neighbour_list_within, row_bands
 
 _FORMS = {"conservative": pairs.CONSERVATIVE, "balanced": pairs.BALANCED, "source": pairs.SOURCE}
 _VISCOSITIES = {"riemann": pairs.RIEMANN, "monaghan": pairs.MONAGHAN}
 _CORRECTIONS = {"none": pairs.NO_CORRECTION, "partial": pairs.PARTIAL, "full": pairs.FULL}
-DIRECT_LIMIT = 20000   # mass fit: sparse LU up to this many unknowns, an iterative solve above
+DIRECT_LIMIT = 2000   # mass fit: sparse LU up to this many unknowns (its fill-in: 5 KB a particle at 1e4), BiCGSTAB above
+_ROWS_AT_ONCE = 4096   # mass fit: rows of the kernel matrix looked at together for jumps
 FIT_RANGE = 10.0   # a fitted mass further than this factor from its cell's water takes the natural mass
 SHORE_FLOOR = 1e-6   # smallest fitted mass over the natural one (0 after underflow on thacker_planar hex)
+# one-pass neighbour list: room for a particle's count at the last list x 1.15 + 4 (a count that grows
+# past it, rare, costs the two-pass list once)
+LIST_ROOM = (1.15, 4)
 _NO_GRADIENT = np.zeros((1, 2, 2))   # placeholder velocity gradients when the viscosity is not reconstructed
 
 
 def solve_near(matrix, rhs, guess):
     """x with matrix @ x = rhs, x close to `guess` (both positive): sparse LU for small systems; above
-    DIRECT_LIMIT unknowns BiCGSTAB on x / guess from 1 (20 s -> 3 s at 1e5 particles), LU if it stalls."""
+    DIRECT_LIMIT unknowns BiCGSTAB on x / guess from 1 (20 s -> 3 s at 1e5 particles), LU if it stalls.
+    The scaling is an operator, not a scaled copy of the matrix."""
     if len(rhs) > DIRECT_LIMIT:
-        scaled = (matrix @ diags(guess)).tocsr()
+        scaled = LinearOperator(matrix.shape, matvec=lambda ratio: matrix @ (ratio.ravel() * guess), dtype=float)
         ratio, info = bicgstab(scaled, rhs, x0=np.ones(len(rhs)), rtol=1e-13, atol=0.0, maxiter=5000)
         if info == 0:
             return ratio * guess
     return np.atleast_1d(spsolve(matrix.tocsc(), rhs))
+
+
+def pin_rows(matrix, rows: np.ndarray) -> None:
+    """Make the given rows of a CSR matrix (with its diagonal stored) identity rows, in place."""
+    counts = np.diff(matrix.indptr)[rows]
+    if counts.sum() == 0:
+        return
+    entry = np.arange(counts.sum()) + np.repeat(matrix.indptr[rows] - np.cumsum(counts) + counts, counts)
+    matrix.data[entry] = np.where(matrix.indices[entry] == np.repeat(rows, counts), 1.0, 0.0)
 
 
 @dataclass
@@ -103,6 +117,8 @@ class SPHSolver(Method):
         self._last_work = None   # (positions, neighbourhood) of the last evaluation, reused by the samplers
         self.list_rebuilds = 0
         self.wall_reflections = 0
+        self._list_counts = None   # each real particle's neighbour count in the last list (sizes the next)
+        self.list_passes = {"one": 0, "two": 0}
 
     # ------------------------------------------------------------------ set-up
     def seed(self, case):
@@ -189,21 +205,23 @@ class SPHSolver(Method):
         masses = natural.copy()
         free = ~fixed
         if np.any(free):
-            sub = matrix[free]
-            rhs = seeded[free] - sub[:, fixed] @ natural[fixed]
-            masses[free] = solve_near(sub[:, free], rhs, natural[free])
+            # the fixed particles' rows become m_i = natural_i: one system of the whole matrix, in place
+            # (the free rows and columns as a copy, and their rows again, were 3 x its memory)
+            pin_rows(matrix, np.flatnonzero(fixed))
+            masses = solve_near(matrix, np.where(free, seeded, natural), natural)
+            masses[fixed] = natural[fixed]
             bad = free & ~(np.isfinite(masses) & (masses > natural / FIT_RANGE) & (masses < FIT_RANGE * natural))
             if np.any(bad):   # no positive solution (a shoreline): approach it by positive corrections
                 start = np.where(np.isfinite(masses[free]), masses[free], natural[free])
                 masses[free] = np.clip(start, natural[free] / FIT_RANGE, FIT_RANGE * natural[free])
                 low, high = SHORE_FLOOR * natural[free], FIT_RANGE * natural[free]
                 for _ in range(5000):
-                    ratio = seeded[free] / (sub @ masses)
+                    ratio = seeded[free] / (matrix @ masses)[free]   # free rows: the kernel sums
                     # a shoreline particle's mass tends to 0 (its deeper neighbours sum past its depth)
                     masses[free] = np.clip(masses[free] * ratio, low, high)
                     if np.max(np.abs(ratio - 1.0)) < 1e-13:
                         break
-                fixed |= free & ~(np.abs(matrix @ masses / seeded - 1.0) < 1e-12)
+                fixed |= free & ~(np.abs(matrix @ masses / seeded - 1.0) < 1e-12)   # free rows only
         self.fit_exact = ~fixed
         state.volume[:] = masses
         return typical
@@ -215,13 +233,16 @@ class SPHSolver(Method):
         surface_at = self.initial_surface
         if surface_at is None:
             return out
-        coo = matrix.tocoo()
-        i, j = coo.row, coo.col
         eta = surface_at(state.position)
-        step = np.abs(eta[i] - eta[j])
-        depth = np.maximum(np.abs(state.depth[i]), np.abs(state.depth[j]))
-        pick = step > 1e-2 * depth   # smaller jumps (and kinks) are fitted exactly: mild oscillations
-        i, j, step = i[pick], j[pick], step[pick]
+        picked = []
+        for first in range(0, state.n, _ROWS_AT_ONCE):   # in blocks of rows: per-pair arrays of all pairs
+            block = matrix[first:first + _ROWS_AT_ONCE].tocoo()   # would be the fit's peak memory
+            i, j = block.row.astype(np.int64) + first, block.col.astype(np.int64)
+            step = np.abs(eta[i] - eta[j])
+            depth = np.maximum(np.abs(state.depth[i]), np.abs(state.depth[j]))
+            pick = step > 1e-2 * depth   # smaller jumps (and kinks) are fitted exactly: mild oscillations
+            picked.append((i[pick], j[pick], step[pick]))
+        i, j, step = (np.concatenate(parts) for parts in zip(*picked))
         if len(i) == 0:
             return out
         # zoom four times (9 samples each) into the stretch of i-j where the surface changes most: a
@@ -263,9 +284,12 @@ class SPHSolver(Method):
             state.arrays["smoothing_length"][:] = self.params.smoothing * (
                 state.arrays["nominal"] / depth) ** (1.0 / self.dim)
         work = self._neighbourhood(state, state.velocity)
-        rows, cols, vals = pairs.kernel_matrix(work.pos, work.smoothing, work.source, work.is_real,
-                                               work.offsets, work.nbr, *self._kernel_args())
-        return csr_matrix((vals, (rows, cols)), shape=(state.n, state.n))
+        indptr, indices, data = pairs.kernel_matrix(work.pos, work.smoothing, work.source, work.is_real,
+                                                    work.offsets, work.nbr, state.n, *self._kernel_args())
+        del work
+        matrix = csr_matrix((data, indices, indptr), shape=(state.n, state.n))
+        matrix.sum_duplicates()   # a ghost's entry onto its source's (in place)
+        return matrix
 
     # ------------------------------------------------------------------ neighbourhoods
     def _kernel_args(self):
@@ -315,11 +339,30 @@ class SPHSolver(Method):
         spos = np.ascontiguousarray(pos[order])
         is_real = order < state.n
         radius = self.support * l_search[src]
-        offsets, nbr = neighbour_list(spos, radius, is_real, spos, radius, grid.cell_start, grid.ncx,
-                                      grid.ncy, grid.xmin, grid.ymin, grid.cell_size)
+        offsets, nbr = self._pair_list(state, spos, radius, is_real, src, grid)
         return _Work(order, src, is_real, spos, np.ascontiguousarray(vel[order]), state.volume[src],
                      state.arrays["nominal"][src], state.bed[src], smoothing_length[src], l_search[src], offsets,
                      nbr, row_bands(grid, float(np.max(radius))))
+
+    def _pair_list(self, state, spos, radius, is_real, src, grid):
+        """The neighbour list of the real particles, in one pass sized by the last list's counts (with
+        room for LIST_ROOM more, relative and absolute), else (first call, other particles, a count
+        that grew past its room) by the two-pass count and fill."""
+        args = (spos, radius, is_real, spos, radius, grid.cell_start, grid.ncx, grid.ncy, grid.xmin, grid.ymin,
+                grid.cell_size)
+        fits = False
+        if self._list_counts is not None and len(self._list_counts) == state.n:
+            room = np.where(is_real, (self._list_counts[src] * LIST_ROOM[0]).astype(np.int64) + LIST_ROOM[1], 0)
+            offsets, nbr, fits = neighbour_list_within(*args, room)
+        if fits:
+            self.list_passes["one"] += 1
+        else:
+            offsets, nbr = neighbour_list(*args)
+            self.list_passes["two"] += 1
+        counts = np.empty(state.n, dtype=np.int64)
+        counts[src[is_real]] = np.diff(offsets)[is_real]
+        self._list_counts = counts
+        return offsets, nbr
 
     def _density(self, state, work: _Work) -> int:
         """Summation depth of the real particles, then copied to their ghosts."""
@@ -521,4 +564,5 @@ class SPHSolver(Method):
         return {"momentum_form": self.momentum, "lattice_sum": float(self.lattice_sum),
                 "ghost_particles": int(self.n_ghosts),
                 "neighbour_list_rebuilds": int(self.list_rebuilds),
+                "neighbour_lists_two_pass": int(self.list_passes["two"]),
                 "wall_reflections": int(self.wall_reflections)}
