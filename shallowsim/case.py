@@ -807,7 +807,7 @@ def _check_consistency(case: Case) -> None:
 
 
 # --------------------------------------------------------------------------- memory
-PROCESS_BYTES = 250 * 2 ** 20   # the interpreter, numpy, scipy, numba, the compiled kernels: 210 MB measured
+PROCESS_BYTES = 270 * 2 ** 20   # the interpreter, numpy, scipy, numba, h5py, the compiled kernels: 252 MB measured
 
 
 @dataclass
