@@ -7,7 +7,8 @@ its own search radius; a query point may have radius 0 and then only finds the
 particles whose support covers it). Whole cells are skipped when their box is
 farther than both the query's radius and the largest radius in the cell, so the
 search is exact without sizing every cell for the largest particle. The result is
-a CSR list (offsets, neighbours) built in two parallel passes, count and fill.
+a CSR list (offsets, neighbours) built in two parallel passes, count and fill, or in one
+(`neighbour_list_within`) when each query's count is known to be at most some room.
 Building the grid and the list are O(N).
 """
 from __future__ import annotations
@@ -137,9 +138,7 @@ def neighbour_list(query, query_radius, active, pos, radius, cell_start, ncx, nc
     """
     nq = query.shape[0]
     cell_r = cell_maximum(radius, cell_start)
-    r_max = 0.0
-    for c in range(cell_r.shape[0]):
-        r_max = max(r_max, cell_r[c])
+    r_max = cell_r.max() if cell_r.shape[0] > 0 else 0.0
     counts = np.zeros(nq + 1, dtype=np.int64)
     dummy = np.empty(0, dtype=np.int32)
     for i in prange(nq):
@@ -165,9 +164,7 @@ def neighbour_list_within(query, query_radius, active, pos, radius, cell_start, 
     (the caller falls back to `neighbour_list`). The two-pass count then fill visits every cell twice."""
     nq = query.shape[0]
     cell_r = cell_maximum(radius, cell_start)
-    r_max = 0.0
-    for c in range(cell_r.shape[0]):
-        r_max = max(r_max, cell_r[c])
+    r_max = cell_r.max() if cell_r.shape[0] > 0 else 0.0
     slots = np.zeros(nq + 1, dtype=np.int64)
     for i in range(nq):
         slots[i + 1] = slots[i] + (room[i] if active[i] else 0)

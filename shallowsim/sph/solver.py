@@ -234,7 +234,7 @@ class SPHSolver(Method):
         if surface_at is None:
             return out
         eta = surface_at(state.position)
-        picked = []
+        picked = [(np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64), np.empty(0))]
         for first in range(0, state.n, _ROWS_AT_ONCE):   # in blocks of rows: per-pair arrays of all pairs
             block = matrix[first:first + _ROWS_AT_ONCE].tocoo()   # would be the fit's peak memory
             i, j = block.row.astype(np.int64) + first, block.col.astype(np.int64)
