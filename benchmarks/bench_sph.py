@@ -12,7 +12,9 @@ the default (conservative, Monaghan viscosity, no correction) unless the options
 Beside the step figure it reports a whole run: the channel dam break (`dambreak_channel`, SPH
 with its defaults, flat start, `--run-count` particles, `--run-end` simulated seconds, outputs
 written to a temporary folder) and its particle-steps per second of the time loop (outputs,
-monitor and Python included; start-up and compilation not), over the step figure at 1e4.
+monitor and Python included; start-up and compilation not), over the step figure at 1e4, and the
+share of the loop its own evaluations took (the same work, timed inside the run: what the loop
+adds around them is the rest).
 """
 from __future__ import annotations
 
@@ -97,13 +99,32 @@ def _whole_run(count: int, threads: int, end: float) -> dict:
     from shallowsim import api
     from shallowsim.case import load_case
 
+    from shallowsim.sph.solver import SPHSolver
+
     numba.set_num_threads(threads)
     case = load_case("dambreak_channel", [f"particles.count={count}", "initial.depth.ramp=0",
                                           f"time.end={end}", f"time.output_interval={end / 5}"], "sph")
+    # the evaluations' own time, timed inside the run: the same work as the loop's, so the loop's other
+    # costs show against the method's evaluations of this very run and not against the bench's kernel
+    evaluations = {"seconds": 0.0, "count": 0}
+    evaluate = SPHSolver.accelerations
+
+    def timed(self, state, velocity=None):
+        t0 = time.perf_counter()
+        try:
+            return evaluate(self, state, velocity)
+        finally:
+            evaluations["seconds"] += time.perf_counter() - t0
+            evaluations["count"] += 1
+
+    SPHSolver.accelerations = timed
     with tempfile.TemporaryDirectory() as out:
         summary = api.run(case, out, threads=threads).summary
+    SPHSolver.accelerations = evaluate
     return {"N": int(summary.particles), "threads": threads, "loop_seconds": summary.wall_seconds,
-            "particle_steps_per_second": summary.particle_steps_per_second, "steps": summary.steps}
+            "particle_steps_per_second": summary.particle_steps_per_second, "steps": summary.steps,
+            "evaluation_share": evaluations["seconds"] / summary.wall_seconds,
+            "evaluations": evaluations["count"]}
 
 
 def main() -> None:
@@ -161,7 +182,8 @@ def main() -> None:
             rows.append({"whole_run": row})
             share = f"{100 * row['over_step_figure']:.0f} % of the step figure at N={near['N']}" if near else ""
             print(f"{row['N']:>9} {threads:>3} whole run {row['loop_seconds']:.2f} s loop, {row['steps']} steps: "
-                  f"{row['particle_steps_per_second']:.3e} particle-steps/s  {share}", flush=True)
+                  f"{row['particle_steps_per_second']:.3e} particle-steps/s  {share}; the method's "
+                  f"{row['evaluations']} evaluations {100 * row['evaluation_share']:.0f} % of the loop", flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)
