@@ -452,7 +452,8 @@ def weights(tri, query, start_triangles, mode=LAPLACE, fixed_width: bool = False
 
 def refresh_rows(w: Weights, rows: np.ndarray, tri, query, start_triangles, mode=LAPLACE) -> Weights:
     """The fixed-width weights `w` with the given rows computed again for the query points (one per
-    row), in place; a new, wider Weights of all rows when a row now has more neighbours than fit."""
+    row), in place; None (nothing changed) when a row now has more neighbours than fit: the caller
+    then computes all rows, wider."""
     count, rows_index, rows_weight = _weight_rows(tri, query, start_triangles, mode)
     width = rows_index.shape[1]
     if width > w.width:
@@ -474,7 +475,6 @@ def stale_rows(w: Weights, position, basis, limit: float, simplices):
 def _stale_rows(position, basis, limit, simplices, index, width):
     n = position.shape[0]
     moved = np.zeros(n, dtype=np.bool_)
-    near = np.zeros(n, dtype=np.bool_)
     rows = np.empty(index.shape[0] // width, dtype=np.int64)
     count = 0
     for i in range(n):
@@ -482,7 +482,7 @@ def _stale_rows(position, basis, limit, simplices, index, width):
         count += moved[i]
     if count == 0:
         return moved, rows[:0]
-    near[:] = moved
+    near = moved.copy()
     for _ in range(2):   # two rings: with one, the strong dam break's profile rings (TV 13 -> 18)
         ring = near.copy()
         for t in range(simplices.shape[0]):

@@ -198,10 +198,10 @@ class NVMSolver(Method):
         refreshes the cells follow the nodes by the same partition of unity, and the vertex forces go
         back to the nodes by the weights that moved the vertices (the compatible form's balance of work)."""
         basis = self._weights_basis
-        start = self._start_triangles(mass.hint_node)
         if (basis is None or basis[0] is not mass or basis[1].shape != state.position.shape
                 or self.vertex_weights.width is None):
-            self.vertex_weights = weights(self.tri, mass.vertices, start, self.mode, fixed_width=True)
+            self.vertex_weights = weights(self.tri, mass.vertices, self._start_triangles(mass.hint_node),
+                                          self.mode, fixed_width=True)
             self._weights_basis = (mass, state.position.copy())
             self.counts["vertex_weights"] += 1
             return
@@ -210,6 +210,7 @@ class NVMSolver(Method):
                                  self.tri.simplices)
         if len(rows) == 0:
             return
+        start = self._start_triangles(mass.hint_node)   # only on the steps that refresh rows
         refreshed = None
         if len(rows) <= len(mass.vertices) // 2:   # else one pass over all is as cheap
             refreshed = refresh_rows(kept, rows, self.tri, mass.vertices[rows], start[rows], self.mode)

@@ -90,8 +90,13 @@ def kernel_q2(kind, q2, dim, support, shift):
             return 1.0 - 1.5 * q2 + 0.75 * q2 * q, -3.0 + 2.25 * q
         t = 2.0 - q
         return 0.25 * t * t * t, -0.75 * t * t / q
-    t = 1.0 - 0.5 * q
-    if kind == WENDLAND_C4:   # t = 1 - q/2: 1D t^5 (1 + 5q/2 + 2q^2), 2D t^6 (1 + 3q + 35q^2/12)
+    return _wendland(kind, 1.0 - 0.5 * q, q, dim)
+
+
+@njit(cache=True, inline="always")
+def _wendland(kind, t, q, dim):
+    """Wendland C2 / C4 from t = 1 - q/2 >= 0: (f(q), f'(q) / q)."""
+    if kind == WENDLAND_C4:   # 1D t^5 (1 + 5q/2 + 2q^2), 2D t^6 (1 + 3q + 35q^2/12)
         t2 = t * t
         t4 = t2 * t2
         if dim == 1:
@@ -117,17 +122,8 @@ def kernel_f_qdf(kind, q2, dim, support, shift):
         inner = max(1.0 - q, 0.0)
         return (0.25 * outer * outer * outer - inner * inner * inner,
                 q * (3.0 * inner * inner - 0.75 * outer * outer))
-    t = max(1.0 - 0.5 * q, 0.0)
-    if kind == WENDLAND_C4:
-        t2 = t * t
-        t4 = t2 * t2
-        if dim == 1:
-            return t4 * t * (1.0 + q * (2.5 + 2.0 * q)), -3.5 * t4 * (1.0 + 2.0 * q) * q2
-        return t4 * t2 * (1.0 + q * (3.0 + (35.0 / 12.0) * q)), -(14.0 / 3.0) * t4 * t * (1.0 + 2.5 * q) * q2
-    if dim == 1:
-        return t * t * t * (1.5 * q + 1.0), -3.0 * t * t * q2
-    t3 = t * t * t
-    return t3 * t * (2.0 * q + 1.0), -5.0 * t3 * q2
+    f, df_q = _wendland(kind, max(1.0 - 0.5 * q, 0.0), q, dim)
+    return f, df_q * q2
 
 
 def kernel_values(kind: int, r: np.ndarray, l: float, dim: int, kappa: float = 2.0):
