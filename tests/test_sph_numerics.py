@@ -98,6 +98,40 @@ def test_accelerations_match_numpy(form, viscosity, correction, moment_fix, dim)
     np.testing.assert_allclose(acc[work.is_real], expected, rtol=1e-8, atol=1e-10 * scale)
 
 
+
+@pytest.mark.parametrize("dim,form,viscosity,correction,moment_fix,reconstruct,switch", [
+    (1, "conservative", "monaghan", "none", False, False, 0.0),     # the defaults on a flat bed
+    (2, "conservative", "monaghan", "none", False, False, 0.0),
+    (2, "balanced", "monaghan", "none", True, False, 0.0),         # the defaults on a bed
+    (2, "conservative", "riemann", "full", False, True, 0.05),     # MUSCL, correction and switch
+])
+def test_specialised_pair_loop_is_the_generic_one(dim, form, viscosity, correction, moment_fix, reconstruct,
+                                                   switch):
+    """The pair loop compiled with the configuration as constants gives the generic loop's answer to the
+    last bit (the same operations; only branches fold), which the brute-force tests above check."""
+    params = SPHParameters(kernel="wendland_c4", smoothing=1.8, viscosity=viscosity, alpha=0.8, beta=0.5,
+                           correction=correction, momentum=form, reconstruction="muscl" if reconstruct else "none")
+    bed = fields.Bump(np.array([7.0, 7.0]) if dim == 2 else np.array([20.0]), 0.3, 5.0)
+    state, solver = build(dim, params, bed=bed)
+    state.bed = bed(state.position)
+    work = solver.update_depth(state)
+    n_all = len(work.source)
+    corr, grad_corr = np.ones(n_all), np.zeros((n_all, 2))
+    if correction != "none":
+        corr, grad_corr = solver._shepard(state, work)
+    vel_grad = solver._velocity_gradient(state, work) if reconstruct else np.zeros((1, 2, 2))
+    out = {}
+    for specialise in (False, True):
+        acc = np.zeros((n_all, 2))
+        pairs.accelerations(work.pos, work.vel, work.mass, work.depth, work.smoothing, work.omega, work.bed,
+                            corr, grad_corr, work.is_real, work.offsets, work.nbr, work.bands,
+                            *solver._kernel_args(), 9.81, solver.form, solver.viscosity, 0.8, 0.5, params.eps,
+                            solver.correction, moment_fix, reconstruct, vel_grad, acc, switch,
+                            specialise=specialise)
+        out[specialise] = acc[work.is_real]
+    assert np.max(np.abs(out[False])) > 0.1
+    np.testing.assert_array_equal(out[True], out[False])
+
 @pytest.mark.parametrize("viscosity", ["riemann", "monaghan"])
 @pytest.mark.parametrize("dim", [1, 2])
 def test_viscosity_switch_matches_numpy(viscosity, dim):

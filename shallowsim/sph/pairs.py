@@ -12,6 +12,7 @@ shift (see kernels.shift), norm.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -214,10 +215,9 @@ def _one_side(i, j, dx, dy, grad, grad_i, grad_j, wbar, pi_ij, mass, depth, bed,
     return lose_x, lose_y, px, py, bxx, bxy, byx, byy
 
 
-@njit(cache=True, parallel=True)
 def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
                   dim, kind, support, shift, norm, g, form, viscosity, alpha, beta, eps_rel,
-                  correction, moment_fix, reconstruct, vel_grad, acc, jump_switch=0.0):
+                  correction, moment_fix, reconstruct, vel_grad, acc, jump_switch=0.0, specialise=None):
     """Momentum equation: free-surface (pressure) term and artificial viscosity, per form (SPEC §2).
 
     Kernel gradients are grad_i W(r, l) = G(l) (x_i - x_j) with G = norm (f'/q) / l^(dim+2).
@@ -246,14 +246,70 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
     and the plain sum misses most of the bed slope: a front ran up a 1/20 beach past 3 m
     where the exact one stops at 2 m. A lake at rest stays exact (eta_j - eta_i = 0). The
     eigenvalues of B_i are kept >= MOMENT_MIN so a degenerate neighbourhood cannot amplify noise.
+
+    With `specialise` (by default when there are more than SPECIALISE_ABOVE particles), the loop is
+    compiled for this configuration (`specialised_loop`), otherwise the generic one takes the flags as
+    arguments: the same code.
     """
+    fix = bool(moment_fix and form != SOURCE)
+    switched = jump_switch > 0.0
+    if specialise is None:
+        specialise = pos.shape[0] > SPECIALISE_ABOVE
+    if specialise:
+        loop = specialised_loop(int(dim), int(kind), int(form), int(viscosity), int(correction), fix,
+                                bool(reconstruct), switched)
+        loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands, support,
+             shift, norm, g, alpha, beta, eps_rel, vel_grad, acc, jump_switch)
+    else:
+        _generic_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
+                      support, shift, norm, g, alpha, beta, eps_rel, vel_grad, acc, jump_switch,
+                      int(dim), int(kind), int(form), int(viscosity), int(correction), fix, bool(reconstruct),
+                      switched)
+
+
+# particles above which `accelerations` compiles its loop for the configuration: the flags as constants
+# fold the loop's branches (90 -> 52 ms a step at 1e5 particles, one thread), for a compile of about 4 s
+# per configuration, once per machine (cached); below, the generic loop (one compile, 14 s) is used
+SPECIALISE_ABOVE = 8000
+
+
+@functools.lru_cache(maxsize=None)
+def specialised_loop(dim, kind, form, viscosity, correction, fix, reconstruct, switched):
+    """`_pair_loop` compiled with these flags as constants (closure variables; numba's disk cache keys
+    on their values)."""
+
+    @njit(cache=True, parallel=True)
+    def loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands, support,
+             shift, norm, g, alpha, beta, eps_rel, vel_grad, acc, jump_switch):
+        _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
+                   vel_grad, acc, (support, shift, norm, g, alpha, beta, eps_rel, jump_switch),
+                   dim, kind, form, viscosity, correction, fix, reconstruct, switched)
+
+    return loop
+
+
+@njit(cache=True, parallel=True)
+def _generic_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
+                  support, shift, norm, g, alpha, beta, eps_rel, vel_grad, acc, jump_switch,
+                  dim, kind, form, viscosity, correction, fix, reconstruct, switched):
+    _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
+               vel_grad, acc, (support, shift, norm, g, alpha, beta, eps_rel, jump_switch),
+               dim, kind, form, viscosity, correction, fix, reconstruct, switched)
+
+
+@njit(cache=True, inline="always")
+def _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
+               vel_grad, acc, numbers,
+               dim, kind, form, viscosity, correction, fix, reconstruct, switched):
+    """The body of `accelerations`, inlined into its generic and specialised loops (the scalars come
+    as one tuple: numba's inliner takes at most 30 arguments)."""
+    support, shift, norm, g, alpha, beta, eps_rel, jump_switch = numbers
     n = pos.shape[0]
     wave_speed = np.sqrt(g * depth)
     area = mass / depth                 # V_j = m_j / h_j
     inv_omega = 1.0 / omega
     inv_l2 = 1.0 / (smoothing * smoothing)
     eps_rel2 = 0.25 * eps_rel * eps_rel
-    fix = moment_fix and form != SOURCE
     # moment_fix: per particle the difference term's sum (px, py) and the first moment B (bxx bxy byx byy)
     moments = np.zeros((n if fix else 1, 6))
     acc[:] = 0.0
@@ -313,7 +369,7 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
                         pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * mu + beta * mu * mu
                     else:
                         pi_ij = 0.0
-                    if jump_switch > 0.0:
+                    if switched:
                         pi_ij *= _jump_factor(depth[i], depth[j], jump_switch)
                     wbar = 0.0
                     if correction == FULL:
