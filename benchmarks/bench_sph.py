@@ -12,9 +12,10 @@ the default (conservative, Monaghan viscosity, no correction) unless the options
 Beside the step figure it reports a whole run: the channel dam break (`dambreak_channel`, SPH
 with its defaults, flat start, `--run-count` particles, `--run-end` simulated seconds, outputs
 written to a temporary folder) and its particle-steps per second of the time loop (outputs,
-monitor and Python included; start-up and compilation not), over the step figure at 1e4, and the
-share of the loop its own evaluations took (the same work, timed inside the run: what the loop
-adds around them is the rest).
+monitor and Python included; start-up and compilation not), over the step figure at 1e4 and over
+one step with SPH's defaults (Wendland C4, variable l, on the same lattice at the run's N: the
+work the run's steps do), and the share of the loop its own evaluations took (timed inside the
+run: what the loop adds around them is the rest).
 """
 from __future__ import annotations
 
@@ -42,7 +43,8 @@ def _warm_up() -> None:
     s.accelerations(st)
 
 
-def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity: str) -> dict:
+def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity: str,
+         defaults: bool = False) -> dict:
     import numba
     import numpy as np
     from scipy.spatial import cKDTree
@@ -68,9 +70,12 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity
     domain = Domain(2, np.array([[0, 0], [length, 0], [length, length], [0, length]], dtype=float))
     # area masses: the step costs the same with fitted ones, and the fit (a sparse solve whose LU fallback
     # takes ~20 KB per particle with this kernel's 47 neighbours at 1e5) would be what the peak measured
-    params = SPHParameters(kernel="gaussian", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
-                           correction=correction, momentum=form, viscosity=viscosity, initial_mass="area",
-                           seeding="lattice")
+    if defaults:   # what runs use (Wendland C4, variable l): the work the whole run's steps do
+        params = SPHParameters(initial_mass="area", seeding="lattice")
+    else:
+        params = SPHParameters(kernel="gaussian", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
+                               correction=correction, momentum=form, viscosity=viscosity, initial_mass="area",
+                               seeding="lattice")
     solver = SPHSolver(params, domain, fields.Constant(0.0), 9.81, dx)
     solver.initialise(state)
     solver.accelerations(state)          # compile / warm up
@@ -81,7 +86,7 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity
         times.append(time.perf_counter() - t0)
     step = float(np.median(times))
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss   # before the k-d tree's own memory
-    radius = solver.support * 2.0 * dx
+    radius = solver.support * float(np.max(state.arrays["smoothing_length"]))
     t0 = time.perf_counter()
     tree = cKDTree(pos)
     pairs = tree.query_pairs(radius, output_type="ndarray")
@@ -136,9 +141,10 @@ def main() -> None:
     ap.add_argument("--correction", default="none", choices=["none", "partial", "full"])
     ap.add_argument("--viscosity", default="monaghan", choices=["monaghan", "riemann"])
     ap.add_argument("--run-count", type=int, default=10000, help="particles of the whole run (0: none)")
-    ap.add_argument("--run-end", type=float, default=10.0, help="simulated seconds of the whole run")
+    ap.add_argument("--run-end", type=float, default=30.0, help="simulated seconds of the whole run (the case's)")
     ap.add_argument("--one", nargs=2, type=int, help=argparse.SUPPRESS)
     ap.add_argument("--run", nargs=2, type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--defaults", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", help="also write the rows to this file")
     args = ap.parse_args()
     if args.run:
@@ -146,7 +152,7 @@ def main() -> None:
         return
     if args.one:
         print(json.dumps(_one(args.one[0], args.one[1], args.steps, args.form, args.correction,
-                              args.viscosity)))
+                              args.viscosity, args.defaults)))
         return
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
@@ -170,8 +176,12 @@ def main() -> None:
                   f"{row['bytes_per_particle']:>10.0f}", flush=True)
     if args.run_count > 0:
         print(f"# whole run: dambreak_channel, SPH defaults, {args.run_end:g} s simulated, outputs written; "
-              "particle-steps/s of the time loop over the step figure nearest in N")
+              "particle-steps/s of the time loop over the step figure nearest in N (the source's parameters) "
+              "and over one step at SPH's defaults (Wendland C4, variable l) at the run's N, the same work")
         for threads in sorted(set(args.threads)):
+            out = subprocess.run([sys.executable, __file__, "--one", str(args.run_count), str(threads), "--defaults",
+                                  "--steps", str(args.steps)], capture_output=True, text=True, check=True)
+            default_step = json.loads(out.stdout.strip().splitlines()[-1])
             out = subprocess.run([sys.executable, __file__, "--run", str(args.run_count), str(threads),
                                   "--run-end", str(args.run_end)], capture_output=True, text=True, check=True)
             row = json.loads(out.stdout.strip().splitlines()[-1])
@@ -179,10 +189,15 @@ def main() -> None:
             near = min(steps, key=lambda r: abs(r["N"] - args.run_count)) if steps else None
             row["over_step_figure"] = row["particle_steps_per_second"] / near["particle_steps_per_second"] \
                 if near else None
+            row["default_step"] = default_step
+            row["over_default_step"] = row["particle_steps_per_second"] / default_step["particle_steps_per_second"]
             rows.append({"whole_run": row})
-            share = f"{100 * row['over_step_figure']:.0f} % of the step figure at N={near['N']}" if near else ""
+            share = f"{100 * row['over_step_figure']:.0f} % of the step figure at N={near['N']}, " if near else ""
             print(f"{row['N']:>9} {threads:>3} whole run {row['loop_seconds']:.2f} s loop, {row['steps']} steps: "
-                  f"{row['particle_steps_per_second']:.3e} particle-steps/s  {share}; the method's "
+                  f"{row['particle_steps_per_second']:.3e} particle-steps/s: {share}"
+                  f"{100 * row['over_default_step']:.0f} % of a default step's "
+                  f"{default_step['particle_steps_per_second']:.3e} ({default_step['step_seconds'] * 1e3:.1f} ms, "
+                  f"{default_step['step_over_query_pairs']:.2f} x query_pairs); the method's "
                   f"{row['evaluations']} evaluations {100 * row['evaluation_share']:.0f} % of the loop", flush=True)
     if args.json:
         with open(args.json, "w") as fh:

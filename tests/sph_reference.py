@@ -152,3 +152,44 @@ def shepard(pos, mass, depth, smoothing, real, kind, dim, kappa=2.0):
         e = np.where(r[..., None] > 0, d / r[..., None], 0.0)
     grad = np.einsum("ij,ijk->ik", dw * v[None, :], e)
     return 1 / s, -grad / s[:, None] ** 2
+
+
+def wall_ghosts(domain, position, radius):
+    """Wall ghosts by whole-array operations (the compiled sph.walls.ghosts' order): each wall's
+    particles within radius mirrored across it, then at each convex corner between two walls the
+    first wall's ghosts within radius of the second mirrored across that too; ghosts inside dropped."""
+    edges = domain.edges()
+    per_edge, out_p, out_r, out_s = [], [], [], []
+    for k, (p0, p1, n) in enumerate(edges):
+        if domain.edge_kinds[k] != "wall":
+            per_edge.append(None)
+            continue
+        rel = position - p0
+        dist = rel @ n
+        length = np.linalg.norm(p1 - p0)
+        along = rel @ ((p1 - p0) / length)
+        sel = np.nonzero((dist >= 0) & (dist < radius) & (along >= 0) & (along <= length))[0]
+        mirror = np.eye(2) - 2.0 * np.outer(n, n)
+        gp = position[sel] - 2.0 * dist[sel, None] * n
+        per_edge.append((gp, np.broadcast_to(mirror, (len(sel), 2, 2)), sel))
+        out_p.append(gp), out_r.append(per_edge[-1][1]), out_s.append(sel)
+    m = len(edges)
+    for k in range(m):
+        prev = (k - 1) % m
+        if per_edge[prev] is None or per_edge[k] is None:
+            continue
+        t_prev, t_cur = edges[prev][1] - edges[prev][0], edges[k][1] - edges[k][0]
+        if t_prev[0] * t_cur[1] - t_prev[1] * t_cur[0] <= 0:
+            continue
+        gp, mirror, src = per_edge[prev]
+        p0, _, n = edges[k]
+        dist = (gp - p0) @ n
+        sel = (dist >= 0) & (dist < radius)
+        out_p.append(gp[sel] - 2.0 * dist[sel, None] * n)
+        out_r.append((np.eye(2) - 2.0 * np.outer(n, n)) @ mirror[sel])
+        out_s.append(src[sel])
+    if not out_p:
+        return np.empty((0, 2)), np.empty((0, 2, 2)), np.empty(0, dtype=np.int64)
+    gp, reflection, src = np.concatenate(out_p), np.concatenate(out_r), np.concatenate(out_s)
+    outside = ~domain.contains(gp)
+    return gp[outside], reflection[outside], src[outside]

@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from shallowsim.geometry import Domain, clip_to_convex, points_in_polygon, polygon_centroid, self_intersection, signed_area
+import sph_reference
 from shallowsim.lattice import seed_particles
+from shallowsim.sph import walls
 from shallowsim.sph.walls import mirror_particles
 
 RECT = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 30.0], [0.0, 30.0]])
@@ -314,6 +316,22 @@ def test_mirror_discards_ghosts_landing_in_the_fluid_beyond_a_thin_wall():
     gp, _, _ = mirror_particles(domain, pos, rng.normal(size=pos.shape), 3.0)
     assert len(gp) > 0 and not np.any(domain.contains(gp))
 
+
+
+@pytest.mark.parametrize("verts", [L_SHAPE, CONTRACTION, TRIANGLE], ids=["l_shape", "contraction", "triangle"])
+def test_compiled_ghosts_are_the_whole_array_ones(verts):
+    """The compiled wall loop gives the ghosts, reflections and sources of the whole-array reference, in
+    the same order, on non-convex and acute-cornered domains and with an open edge."""
+    rng = np.random.default_rng(11)
+    for kinds in (None, ["outflow"] + ["wall"] * (len(verts) - 1)):
+        domain = Domain(2, verts, kinds)
+        pos = _random_inside(domain, 3000, rng)
+        got = walls.ghosts(domain, pos, 2.5)
+        want = sph_reference.wall_ghosts(domain, pos, 2.5)
+        assert len(got[2]) > 100
+        np.testing.assert_array_equal(got[2], want[2])
+        np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-14)
 
 # --------------------------------------------------------------------------- walls: reflection
 def test_reflect_inside_interval():
