@@ -220,7 +220,7 @@ def test_reconstructed_viscosity_leaves_linear_flow_alone_and_damps_a_step(visco
 
 
 # --------------------------------------------------------------------------- 4. the channel dam break
-MUSCL_RECIPE = ("sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.5", "sph.kernel=cubic_spline")
+MUSCL_RECIPE = ("sph.reconstruction=muscl", "sph.viscosity=riemann", "sph.alpha=0.4")   # on the default Wendland C4
 
 
 def _channel(count, *overrides):
@@ -232,10 +232,11 @@ def _channel(count, *overrides):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("extra, e1_max", [(ACCURATE, 0.032), (ACCURATE + MUSCL_RECIPE, 0.024)])
+@pytest.mark.parametrize("extra, e1_max", [(ACCURATE, 0.028), (ACCURATE + MUSCL_RECIPE, 0.024)])
 def test_channel_dam_break_at_10k_particles(extra, e1_max):
-    """Channel 1 m / 0.25 m against Stoker at 10k particles: fit + graded measured E1 0.0288 (plain
-    lattice 0.0398), with the MUSCL recipe 0.0207; no new wiggles (TV_axis within 1.1 x exact)."""
+    """Channel 1 m / 0.25 m against Stoker at 10k particles: the defaults (fit + graded, Wendland C4)
+    measured E1 0.0262 (plain lattice 0.040), with the MUSCL recipe 0.0232; no new wiggles (TV_axis
+    within 1.1 x exact)."""
     errors = _channel(10000, *extra)
     assert errors["E1_axis"] <= e1_max
     assert errors["TV_axis"] <= 1.1 * errors["TV_reference"]

@@ -106,10 +106,16 @@ def density(pos, mass, nominal, smoothing, is_real, offsets, nbr, dim, kind, sup
                     else:  # fixed-point step where Newton has no descent direction
                         l_new = ratio * (nominal[i] / h) ** (1.0 / dim)
                     l_new = min(max(l_new, 0.7 * l), 1.4 * l, cap)
-                    done = abs(l_new - l) <= 1e-7 * l
+                    if abs(l_new - l) <= 1e-7 * l:
+                        # converged: h at l_new by its slope at l (error ~ h (dl / l)^2 < 1e-14 h) instead
+                        # of summing again, which was half the pass (most particles converge in one step)
+                        h += -norm * s_dl / (ld * l) * (l_new - l)
+                        l = l_new
+                        s_f = h * ipow(l, dim) / norm
+                        break
                     l = l_new
                     s_f, s_dl = _gather_sums(count, r2s, masses, 1.0 / (l * l), dim, kind, support, shift)
-                    if done or l == cap:
+                    if l == cap:
                         break
                 if l >= cap:
                     capped_in[chunk] += 1
