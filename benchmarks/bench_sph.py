@@ -29,18 +29,25 @@ import sys
 import time
 
 
-def _warm_up() -> None:
+def _warm_up(params) -> None:
+    """Load the compiled code the measured step runs (its pair loop specialised for these parameters,
+    as above pairs.SPECIALISE_ABOVE particles) on 16 particles, so the peak memory is not the compiler's."""
     import numpy as np
     from shallowsim import fields
     from shallowsim.geometry import Domain
-    from shallowsim.sph.solver import SPHParameters, SPHSolver
+    from shallowsim.sph import pairs
+    from shallowsim.sph.solver import SPHSolver
     from shallowsim.state import ParticleState
     pos = np.column_stack([np.arange(16.0) % 4 + 0.5, np.arange(16.0) // 4 + 0.5])
     st = ParticleState(2, pos, np.zeros((16, 2)), np.ones(16), np.ones(16), np.zeros(16), np.arange(16))
     dom = Domain(2, np.array([[0, 0], [4, 0], [4, 4], [0, 4]], dtype=float))
-    s = SPHSolver(SPHParameters(kernel="gaussian", smoothing_length="fixed"), dom, fields.Constant(0.0), 9.81, 1.0)
+    s = SPHSolver(params, dom, fields.Constant(0.0), 9.81, 1.0)
     s.initialise(st)
-    s.accelerations(st)
+    limit, pairs.SPECIALISE_ABOVE = pairs.SPECIALISE_ABOVE, 0
+    try:
+        s.accelerations(st)
+    finally:
+        pairs.SPECIALISE_ABOVE = limit
 
 
 def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity: str,
@@ -55,7 +62,15 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity
     from shallowsim import fields
 
     numba.set_num_threads(threads)
-    _warm_up()  # load the compiled code before measuring memory
+    # area masses: the step costs the same with fitted ones, and the fit (a sparse solve whose LU fallback
+    # takes ~20 KB per particle with this kernel's 47 neighbours at 1e5) would be what the peak measured
+    if defaults:   # what runs use (Wendland C4, variable l): the work the whole run's steps do
+        params = SPHParameters(initial_mass="area", seeding="lattice")
+    else:
+        params = SPHParameters(kernel="gaussian", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
+                               correction=correction, momentum=form, viscosity=viscosity, initial_mass="area",
+                               seeding="lattice")
+    _warm_up(params)   # load the compiled code before measuring memory
     side = int(round(n ** 0.5))
     dx = 1.0
     length = side * dx
@@ -68,14 +83,6 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity
     state = ParticleState(2, pos, np.zeros((n, 2)), depth0 * dx * dx, depth0.copy(), np.zeros(n),
                           np.arange(n), g=9.81)
     domain = Domain(2, np.array([[0, 0], [length, 0], [length, length], [0, length]], dtype=float))
-    # area masses: the step costs the same with fitted ones, and the fit (a sparse solve whose LU fallback
-    # takes ~20 KB per particle with this kernel's 47 neighbours at 1e5) would be what the peak measured
-    if defaults:   # what runs use (Wendland C4, variable l): the work the whole run's steps do
-        params = SPHParameters(initial_mass="area", seeding="lattice")
-    else:
-        params = SPHParameters(kernel="gaussian", smoothing=2.0, kappa=2.0, smoothing_length="fixed",
-                               correction=correction, momentum=form, viscosity=viscosity, initial_mass="area",
-                               seeding="lattice")
     solver = SPHSolver(params, domain, fields.Constant(0.0), 9.81, dx)
     solver.initialise(state)
     solver.accelerations(state)          # compile / warm up
