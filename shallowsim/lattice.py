@@ -287,32 +287,69 @@ def _polar_cells(domain: Domain, spacing: float, center):
 
 
 def _clip_cells(domain: Domain, cells, return_kept: bool = False):
-    """Clip each cell to the domain; return centroids and areas of the non-empty pieces (and their cells' indices)."""
+    """Clip each cell to the domain; return centroids and areas of the non-empty pieces (and their cells' indices).
+
+    Cells of fewer than 8 corners, all inside the domain and with no domain vertex in their box, take
+    their area and centroid in whole-array passes (the per-cell loop was 3.6 s of a 60 000-particle
+    start); the others, a band along the boundary, cell by cell (`_clip_cell`). Both give the same numbers.
+    """
     verts = domain.vertices
-    all_vertices = np.concatenate(cells)
     counts = np.array([len(cell) for cell in cells])
-    inside = points_in_polygon(all_vertices, verts)
+    all_vertices = np.concatenate(cells)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    corner_inside = np.logical_and.reduceat(inside, starts)
-    positions, areas = [], []
-    lo_d, hi_d = domain.bounds
+    corner_inside = np.logical_and.reduceat(points_in_polygon(all_vertices, verts), starts)
+    areas = np.zeros(len(cells))
+    positions = np.zeros((len(cells), 2))
+    done = np.zeros(len(cells), dtype=bool)
+    for m in np.unique(counts[corner_inside]):
+        if m >= 8:   # numpy sums 8 terms or more pairwise: those cells keep polygon_centroid's own sums
+            continue
+        group = np.nonzero(corner_inside & (counts == m))[0]
+        stack = all_vertices[starts[group, None] + np.arange(m)]          # (cells, m, 2)
+        lo, hi = stack.min(axis=1), stack.max(axis=1)
+        near_vertex = np.any(np.all((verts[None] > lo[:, None]) & (verts[None] < hi[:, None]), axis=2), axis=1)
+        group, stack = group[~near_vertex], stack[~near_vertex]
+        areas[group], positions[group] = _polygon_centroids(stack)
+        done[group] = True
     tiny = 1e-14 * max(domain.area, 1.0)
-    kept = []
-    for index, (cell, all_in) in enumerate(zip(cells, corner_inside)):
-        if all_in and not _has_vertex_inside(verts, cell):
-            a, ctr = polygon_centroid(cell)
-        else:
-            clo, chi = cell.min(axis=0), cell.max(axis=0)
-            if np.any(chi < lo_d) or np.any(clo > hi_d):
-                continue
-            a, ctr = _clipped_area(verts, cell)
-        if a > tiny:
-            positions.append(ctr)
-            areas.append(a)
-            kept.append(index)
+    for index in np.nonzero(~done)[0]:
+        areas[index], positions[index] = _clip_cell(domain, cells[index], corner_inside[index], tiny)
+    kept = np.nonzero(areas > tiny)[0]
     if return_kept:
-        return np.array(positions), np.array(areas), np.array(kept, dtype=np.int64)
-    return np.array(positions), np.array(areas)
+        return positions[kept], areas[kept], kept.astype(np.int64)
+    return positions[kept], areas[kept]
+
+
+def _polygon_centroids(stack):
+    """polygon_centroid of each of (k, m, 2) polygons, term by term in its order (the same round-off)."""
+    x, y = stack[:, :, 0], stack[:, :, 1]
+    xn, yn = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    cross = x * yn - xn * y
+
+    def total(terms):   # left to right, as numpy sums fewer than 8 terms
+        out = terms[:, 0].copy()
+        for k in range(1, terms.shape[1]):
+            out += terms[:, k]
+        return out
+
+    a = 0.5 * total(cross)
+    flat = np.abs(a) < 1e-300
+    safe = np.where(flat, 1.0, a)
+    centroid = np.column_stack([total((x + xn) * cross) / (6.0 * safe), total((y + yn) * cross) / (6.0 * safe)])
+    centroid[flat] = stack[flat].mean(axis=1)
+    return np.where(flat, 0.0, np.abs(a)), centroid
+
+
+def _clip_cell(domain: Domain, cell, all_in: bool, tiny: float):
+    """Area and centroid of one cell clipped to the domain; area 0 when it lies outside."""
+    verts = domain.vertices
+    if all_in and not _has_vertex_inside(verts, cell):
+        return polygon_centroid(cell)
+    lo_d, hi_d = domain.bounds
+    clo, chi = cell.min(axis=0), cell.max(axis=0)
+    if np.any(chi < lo_d) or np.any(clo > hi_d):
+        return 0.0, np.zeros(2)
+    return _clipped_area(verts, cell)
 
 
 def _has_vertex_inside(polygon_vertices, cell):

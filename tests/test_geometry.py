@@ -6,6 +6,7 @@ import pytest
 
 from shallowsim.geometry import Domain, clip_to_convex, points_in_polygon, polygon_centroid, self_intersection, signed_area
 import sph_reference
+from shallowsim import lattice
 from shallowsim.lattice import seed_particles
 from shallowsim.sph import walls
 from shallowsim.sph.walls import mirror_particles
@@ -135,6 +136,29 @@ def test_seeding_tiles_the_domain(name, layout):
         # and the cell count is about area / spacing^2 (nothing lost, nothing duplicated)
         assert 0.6 < len(seeding.area) * spacing**2 / domain.area < 1.6
 
+
+
+@pytest.mark.parametrize("layout", ["square", "hex", "polar"])
+@pytest.mark.parametrize("name", list(DOMAINS))
+def test_cells_clipped_in_whole_arrays_are_the_cell_by_cell_ones(name, layout):
+    """The seeding's clip, whole-array for the cells well inside, gives exactly the areas and centroids
+    of clipping every cell on its own, rotated cells (not axis-aligned boxes) included."""
+    verts, spacing = DOMAINS[name]
+    domain = Domain(2, verts)
+    cells = lattice._polar_cells(domain, spacing, None) if layout == "polar" else \
+        lattice._lattice_cells(domain, spacing, layout)[0]
+    turn = np.array([[math.cos(0.3), -math.sin(0.3)], [math.sin(0.3), math.cos(0.3)]])
+    centre = domain.vertices.mean(axis=0)
+    for cell_set in (cells, [(c - centre) @ turn.T * 0.7 + centre for c in cells]):
+        positions, areas, kept = lattice._clip_cells(domain, cell_set, return_kept=True)
+        tiny = 1e-14 * max(domain.area, 1.0)
+        inside = np.logical_and.reduceat(domain.contains(np.concatenate(cell_set)),
+                                         np.cumsum([0] + [len(c) for c in cell_set[:-1]]))
+        one_by_one = [lattice._clip_cell(domain, c, all_in, tiny) for c, all_in in zip(cell_set, inside)]
+        want = [k for k, (a, _) in enumerate(one_by_one) if a > tiny]
+        assert kept.tolist() == want and len(want) > 20
+        np.testing.assert_array_equal(areas, [one_by_one[k][0] for k in want])
+        np.testing.assert_array_equal(positions, [one_by_one[k][1] for k in want])
 
 def test_polar_seeding_keeps_centroids_inside_at_a_reentrant_corner():
     """Regression: a polar cell straddling the re-entrant corner (100, 30) had its (clipped, L-shaped)
