@@ -62,6 +62,19 @@ def test_density_matches_numpy(dim, kernel, smoothing_length):
         assert np.ptp(work.smoothing[work.is_real]) > 0.05  # really variable on this layout
 
 
+def bump_neighbourhood(dim, params):
+    """A solver's neighbourhood on the jittered state over a bump, with its Shepard factors when corrected."""
+    bed = fields.Bump(np.array([7.0, 7.0]) if dim == 2 else np.array([20.0]), 0.3, 5.0)
+    state, solver = build(dim, params, bed=bed)
+    state.bed = bed(state.position)
+    work = solver.update_depth(state)
+    n_all = len(work.source)
+    corr, grad_corr = np.ones(n_all), np.zeros((n_all, 2))
+    if params.correction != "none":
+        corr, grad_corr = solver._shepard(state, work)
+    return state, solver, work, corr, grad_corr
+
+
 CASES = [(form, visc, corr, fix) for form in ("conservative", "balanced", "source")
          for visc in ("riemann", "monaghan") for corr in ("none", "partial", "full")
          for fix in ((False, True) if form != "source" else (False,))]
@@ -73,14 +86,9 @@ def test_accelerations_match_numpy(form, viscosity, correction, moment_fix, dim)
     kernel = "wendland_c2" if dim == 2 else "gaussian"
     params = SPHParameters(kernel=kernel, smoothing=1.4, smoothing_length="variable", viscosity=viscosity,
                            alpha=0.8, beta=0.5, correction=correction, momentum=form)
-    bed = fields.Bump(np.array([7.0, 7.0]) if dim == 2 else np.array([20.0]), 0.3, 5.0)
-    state, solver = build(dim, params, bed=bed)
-    state.bed = bed(state.position)
-    work = solver.update_depth(state)
+    state, solver, work, corr, grad_corr = bump_neighbourhood(dim, params)
     n_all = len(work.source)
-    corr, grad_corr = np.ones(n_all), np.zeros((n_all, 2))
     if correction != "none":
-        corr, grad_corr = solver._shepard(state, work)
         c_ref, gc_ref = ref.shepard(work.pos, work.mass, work.depth, work.smoothing, work.is_real, kernel, dim)
         np.testing.assert_allclose(corr[work.is_real], c_ref, rtol=1e-10)
         np.testing.assert_allclose(grad_corr[work.is_real], gc_ref, rtol=1e-8, atol=1e-12)
@@ -98,7 +106,6 @@ def test_accelerations_match_numpy(form, viscosity, correction, moment_fix, dim)
     np.testing.assert_allclose(acc[work.is_real], expected, rtol=1e-8, atol=1e-10 * scale)
 
 
-
 @pytest.mark.parametrize("dim,form,viscosity,correction,moment_fix,reconstruct,switch", [
     (1, "conservative", "monaghan", "none", False, False, 0.0),     # the defaults on a flat bed
     (2, "conservative", "monaghan", "none", False, False, 0.0),
@@ -111,14 +118,8 @@ def test_specialised_pair_loop_is_the_generic_one(dim, form, viscosity, correcti
     last bit (the same operations; only branches fold), which the brute-force tests above check."""
     params = SPHParameters(kernel="wendland_c4", smoothing=1.8, viscosity=viscosity, alpha=0.8, beta=0.5,
                            correction=correction, momentum=form, reconstruction="muscl" if reconstruct else "none")
-    bed = fields.Bump(np.array([7.0, 7.0]) if dim == 2 else np.array([20.0]), 0.3, 5.0)
-    state, solver = build(dim, params, bed=bed)
-    state.bed = bed(state.position)
-    work = solver.update_depth(state)
+    state, solver, work, corr, grad_corr = bump_neighbourhood(dim, params)
     n_all = len(work.source)
-    corr, grad_corr = np.ones(n_all), np.zeros((n_all, 2))
-    if correction != "none":
-        corr, grad_corr = solver._shepard(state, work)
     vel_grad = solver._velocity_gradient(state, work) if reconstruct else np.zeros((1, 2, 2))
     out = {}
     for specialise in (False, True):
@@ -131,6 +132,7 @@ def test_specialised_pair_loop_is_the_generic_one(dim, form, viscosity, correcti
         out[specialise] = acc[work.is_real]
     assert np.max(np.abs(out[False])) > 0.1
     np.testing.assert_array_equal(out[True], out[False])
+
 
 @pytest.mark.parametrize("viscosity", ["riemann", "monaghan"])
 @pytest.mark.parametrize("dim", [1, 2])
