@@ -121,6 +121,18 @@ def test_ritter_channel_2d_stays_one_dimensional():
     assert errors["E1_axis"] < 0.1                                       # measured 0.076
 
 
+def test_ritter_channel_2d_stays_one_dimensional_to_the_end():
+    """The whole 20 s of the bundled dry channel: rows stay alike to 1e-6 (measured 4e-9). The smoothing
+    lengths' Newton iteration must converge tightly for that: stopped at 1e-7 of l with h taken from its
+    slope (the grad-h sums left at the old l), the deviation grew to 6e-3 (and to 3e-4 in a one-thread
+    run summing again at the last l, the code before)."""
+    case, prep, (seeded, volume) = run_case("dambreak_dry_channel_sph", ["time.output_interval=20"])
+    assert_sound(prep.state, volume)
+    errors = reference_errors(case, prep.method, prep.state)
+    assert errors["cross_channel_deviation"] < 1e-6
+    assert errors["E1_axis"] < 0.08                                      # measured 0.071
+
+
 # --------------------------------------------------------------------------- run-up on a beach
 def shoreline_history(name, overrides):
     rows = []

@@ -106,9 +106,11 @@ def density(pos, mass, nominal, smoothing, is_real, offsets, nbr, dim, kind, sup
                     else:  # fixed-point step where Newton has no descent direction
                         l_new = ratio * (nominal[i] / h) ** (1.0 / dim)
                     l_new = min(max(l_new, 0.7 * l), 1.4 * l, cap)
-                    if abs(l_new - l) <= 1e-7 * l:
-                        # converged: h at l_new by its slope at l (error ~ h (dl / l)^2 < 1e-14 h) instead
-                        # of summing again, which was half the pass (most particles converge in one step)
+                    if abs(l_new - l) <= 1e-9 * l:
+                        # converged: h at l_new by its slope at l (error ~ h (dl / l)^2 < 1e-18 h) instead of
+                        # summing again, which was half the pass (most particles get there in one step). The
+                        # grad-h factor keeps the sums at l: 1e-9 bounds its error (at 1e-7 the dry channel's
+                        # cross-channel deviation rose from 3e-4 to 6e-3; it is 4e-9 now)
                         h += -norm * s_dl / (ld * l) * (l_new - l)
                         l = l_new
                         s_f = h * ipow(l, dim) / norm
