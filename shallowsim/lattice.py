@@ -311,10 +311,9 @@ def _clip_cells(domain: Domain, cells, return_kept: bool = False):
         group, stack = group[~near_vertex], stack[~near_vertex]
         areas[group], positions[group] = _polygon_centroids(stack)
         done[group] = True
-    tiny = 1e-14 * max(domain.area, 1.0)
     for index in np.nonzero(~done)[0]:
-        areas[index], positions[index] = _clip_cell(domain, cells[index], corner_inside[index], tiny)
-    kept = np.nonzero(areas > tiny)[0]
+        areas[index], positions[index] = _clip_cell(domain, cells[index], corner_inside[index])
+    kept = np.nonzero(areas > 1e-14 * max(domain.area, 1.0))[0]
     if return_kept:
         return positions[kept], areas[kept], kept.astype(np.int64)
     return positions[kept], areas[kept]
@@ -340,7 +339,7 @@ def _polygon_centroids(stack):
     return np.where(flat, 0.0, np.abs(a)), centroid
 
 
-def _clip_cell(domain: Domain, cell, all_in: bool, tiny: float):
+def _clip_cell(domain: Domain, cell, all_in: bool):
     """Area and centroid of one cell clipped to the domain; area 0 when it lies outside."""
     verts = domain.vertices
     if all_in and not _has_vertex_inside(verts, cell):

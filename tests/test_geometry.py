@@ -137,7 +137,6 @@ def test_seeding_tiles_the_domain(name, layout):
         assert 0.6 < len(seeding.area) * spacing**2 / domain.area < 1.6
 
 
-
 @pytest.mark.parametrize("layout", ["square", "hex", "polar"])
 @pytest.mark.parametrize("name", list(DOMAINS))
 def test_cells_clipped_in_whole_arrays_are_the_cell_by_cell_ones(name, layout):
@@ -154,11 +153,12 @@ def test_cells_clipped_in_whole_arrays_are_the_cell_by_cell_ones(name, layout):
         tiny = 1e-14 * max(domain.area, 1.0)
         inside = np.logical_and.reduceat(domain.contains(np.concatenate(cell_set)),
                                          np.cumsum([0] + [len(c) for c in cell_set[:-1]]))
-        one_by_one = [lattice._clip_cell(domain, c, all_in, tiny) for c, all_in in zip(cell_set, inside)]
+        one_by_one = [lattice._clip_cell(domain, c, all_in) for c, all_in in zip(cell_set, inside)]
         want = [k for k, (a, _) in enumerate(one_by_one) if a > tiny]
         assert kept.tolist() == want and len(want) > 20
         np.testing.assert_array_equal(areas, [one_by_one[k][0] for k in want])
         np.testing.assert_array_equal(positions, [one_by_one[k][1] for k in want])
+
 
 def test_polar_seeding_keeps_centroids_inside_at_a_reentrant_corner():
     """Regression: a polar cell straddling the re-entrant corner (100, 30) had its (clipped, L-shaped)
@@ -341,7 +341,6 @@ def test_mirror_discards_ghosts_landing_in_the_fluid_beyond_a_thin_wall():
     assert len(gp) > 0 and not np.any(domain.contains(gp))
 
 
-
 @pytest.mark.parametrize("verts", [L_SHAPE, CONTRACTION, TRIANGLE], ids=["l_shape", "contraction", "triangle"])
 def test_compiled_ghosts_are_the_whole_array_ones(verts):
     """The compiled wall loop gives the ghosts, reflections and sources of the whole-array reference, in
@@ -356,6 +355,7 @@ def test_compiled_ghosts_are_the_whole_array_ones(verts):
         np.testing.assert_array_equal(got[2], want[2])
         np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-12)
         np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-14)
+
 
 # --------------------------------------------------------------------------- walls: reflection
 def test_reflect_inside_interval():
