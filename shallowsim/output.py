@@ -271,7 +271,8 @@ class SeriesWriter:
             meshio.write(tmp, mesh, file_format="vtu", compression=None)
         except (OSError, ValueError) as err:
             _discard(tmp)
-            raise OutputError(f"writing {vtu_name} in {self.directory} failed: {error_cause(err)}") from None
+            raise OutputError(self._folder_problem() or f"writing {vtu_name} in {self.directory} failed: "
+                              f"{error_cause(err)}") from None
         except BaseException:
             _discard(tmp)
             raise
@@ -373,7 +374,8 @@ class SeriesWriter:
                     f.create_dataset(f"cell/{key}", data=_h5_array(val))
         except (OSError, RuntimeError, ValueError) as err:   # h5py reports a failed write as RuntimeError too
             _discard(tmp)
-            raise OutputError(f"writing {h5_name} in {self.directory} failed: {error_cause(err)}") from None
+            raise OutputError(self._folder_problem() or f"writing {h5_name} in {self.directory} failed: "
+                              f"{error_cause(err)}") from None
         except BaseException:
             _discard(tmp)
             raise

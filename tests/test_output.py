@@ -456,6 +456,24 @@ def test_interrupt_inside_a_write_leaves_valid_indexes(tmp_path, monkeypatch, st
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("stage", ["vtu", "h5"])
+def test_folder_removed_inside_a_write_is_named_as_removed(tmp_path, monkeypatch, stage):
+    """The folder can go between the check before a step and the step's own file: the error names the
+    folder's removal, not the missing temporary it caused."""
+    folder = tmp_path / "out"
+    writer = output.SeriesWriter(folder, "s")
+    _write_steps(writer, 1)
+
+    def remove_then_open(path, *args, **kwargs):
+        shutil.rmtree(folder)
+        raise FileNotFoundError(2, "No such file or directory", str(path))
+
+    monkeypatch.setattr(*((output.meshio, "write") if stage == "vtu" else (output.h5py, "File")), remove_then_open)
+    with pytest.raises(output.OutputError, match=r"^the output folder .* was removed during the run$"):
+        _write_steps(writer, 1, t0=1)
+    assert writer.folder_lost
+
+
 def test_writer_cleans_only_its_own_series(tmp_path):
     other = output.SeriesWriter(tmp_path, "case_2d")
     _write_steps(other, 2)
