@@ -15,6 +15,8 @@ from click.testing import CliRunner
 from conftest import run_case
 from shallowsim.analysis import reference_errors
 from shallowsim.cli import main
+from shallowsim.geometry import Domain
+from shallowsim.nvm import walls
 from shallowsim.nvm.wetedge import remap_wet_edge
 from shallowsim.reference import ritter
 
@@ -228,3 +230,91 @@ def test_beach_runup_in_a_channel_completes_and_conserves_volume(tmp_path):
     assert reach[0] == pytest.approx(0.5, abs=0.05)           # the still shoreline at x = 110
     assert 1.2 <= max(reach) <= 1.8
     assert reach[-1] < max(reach) - 0.2                       # and it came back down
+
+
+# --------------------------------------------------------------------------- dry valleys and walls
+DRY_VALLEY = """\
+name: {name}
+method: nvm
+time: {{end: {end}, cfl: 0.4, output_interval: {end}}}
+domain: {{polygon: {polygon}}}
+particles: {{spacing: 4.0}}
+initial:
+  depth: {{type: dam_break, position: 100.0, upstream: 10.0, downstream: 0.0}}
+checks: {{energy_growth: 1.0e-9}}   # a closed domain: the energy may only fall
+"""
+
+
+def _dry_valley(tmp_path, name, polygon, end):
+    from shallowsim import api
+    from shallowsim.case import load_case
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(DRY_VALLEY.format(name=name, polygon=polygon, end=end))
+    case = load_case(path, [])
+    prep = api.prepare(case)
+    volume = prep.state.total_volume
+    return prep, api.run(prep, threads=1), volume
+
+
+def _sound_wet_edge_run(prep, result, volume):
+    """Completed without the energy rising above its start, the time step within 20 x of its first value,
+    the volume exact, every node in the domain."""
+    summary, state = result.summary, prep.state
+    assert summary.status == "completed", summary.message
+    assert summary.checks["energy_growth_max"] == 0.0
+    assert summary.checks["dt_min"] >= summary.checks["dt_first"] / 20
+    assert state.total_volume == pytest.approx(volume, rel=1e-12)
+    assert np.all(prep.method.domain.contains(state.position))
+    assert np.all(state.depth > 0)
+
+
+def test_dry_bed_dam_break_in_an_l_shaped_valley(tmp_path):
+    """10 m of water at the closed end of a dry L-shaped valley (400 m x 40 m, then 160 m up a 100 m arm).
+    A wet-edge node's Voronoi cell there meets both convex pieces of the domain: its edges towards its
+    neighbours on the front are cut in two by the pieces' diagonal (capped piece by piece, the coupling
+    through them was twice the whole edge's and the energy grew 6 % in 0.6 s), and a node on the top wall
+    met the far arm beyond the re-entrant corner as well, a polygon out of its sight that a remap made a
+    mass cell of (geometry._connected_parts). Measured: the energy falls by 2 % over the first 10 s, the
+    time step stays within 2.6 x of its first value, the front 23 % of its travel behind Ritter's tip."""
+    prep, result, volume = _dry_valley(tmp_path, "l_valley", [[0, 0], [400, 0], [400, 200], [300, 200],
+                                                              [300, 40], [0, 40]], 10.0)
+    _sound_wet_edge_run(prep, result, volume)
+    front = prep.method.mass.vertices[prep.method.mass.free, 0].max()
+    travel = 2.0 * math.sqrt(G * 10.0) * 10.0                       # Ritter's tip: 198 m from the dam
+    assert 0.0 <= (100.0 + travel - front) / travel <= 0.3       # measured 0.23 (4 m spacing)
+
+
+def test_dry_bed_front_meets_the_end_wall(tmp_path):
+    """The front runs into the closed end of a dry 400 m x 40 m channel at about 17 s and comes back. The
+    wall nodes sliding along the side walls reach the end corners, dry at the start and without nodes:
+    the first takes the corner (kept off it, the nodes of the two walls met there and the run blew up at
+    20.7 s, 226 m/s), and the wet-edge vertices reaching the end wall slide along it instead of running
+    through it (measured: the time step within 9 x of its first value, the energy down 22 % by 30 s)."""
+    prep, result, volume = _dry_valley(tmp_path, "dry_channel", [[0, 0], [400, 0], [400, 40], [0, 40]], 30.0)
+    _sound_wet_edge_run(prep, result, volume)
+    assert result.summary.checks["max_speed"] <= 2.5 * 2.0 * math.sqrt(G * 10.0)   # measured 39.5 m/s
+    mass = prep.method.mass
+    assert np.all(mass.vertices[:, 0] <= 400.0 + 1e-9)
+    corner_nodes = prep.state.position[prep.state.arrays["node_kind"] == walls.CORNER_NODE]
+    assert any(np.allclose(c, [400.0, 0.0]) for c in corner_nodes)   # taken by the water when it got there
+
+
+def test_wall_nodes_take_a_dry_corner_then_stop_short_of_it():
+    """keep_on_walls at the end of a wall: the first wall node to reach a corner nobody holds becomes its
+    corner node (at rest, on the corner); the next stops CORNER_GAP spacings short of it, its velocity
+    into the corner removed; moving away from the corner, it is left alone."""
+    domain = Domain(2, np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 4.0], [0.0, 4.0]]))
+    position = np.array([[9.99, 0.0], [9.0, 0.0]])
+    velocity = np.array([[3.0, 0.0], [3.0, 0.0]])
+    kind = np.array([0, 0])                      # both slide along the bottom wall (edge 0)
+    corner = position.copy()
+    position += 0.5 * velocity                   # a step past the corner at (10, 0)
+    walls.keep_on_walls(position, velocity, kind, corner, domain, spacing=1.0)
+    assert kind[0] == walls.CORNER_NODE and np.array_equal(position[0], [10.0, 0.0])
+    assert np.array_equal(velocity[0], [0.0, 0.0]) and np.array_equal(corner[0], [10.0, 0.0])
+    assert kind[1] == 0 and position[1] == pytest.approx([10.0 - walls.CORNER_GAP, 0.0])
+    assert np.array_equal(velocity[1], [0.0, 0.0])
+    position[1] = [9.5, 0.0]
+    velocity[1] = [-2.0, 0.0]                    # moving away from the corner: kept
+    walls.keep_on_walls(position, velocity, kind, corner, domain, spacing=1.0)
+    assert np.array_equal(position[1], [9.5, 0.0]) and np.array_equal(velocity[1], [-2.0, 0.0])

@@ -33,6 +33,19 @@ def vertex_forces(poly_owner, poly_vert, vert_index, vertices, eta, bed_at_verte
     return out
 
 
+@njit(cache=True)
+def _bisector_length(poly_start, poly_vert, x, y, label, i, j):
+    """Length of the edges between node i's cell and node j's, over all of i's polygons."""
+    total = 0.0
+    for p in range(poly_start[i], poly_start[i + 1]):
+        s, e = poly_vert[p], poly_vert[p + 1]
+        for k in range(s, e):
+            if label[k] == j:
+                k1 = k + 1 if k + 1 < e else s
+                total += np.sqrt((x[k1] - x[k]) ** 2 + (y[k1] - y[k]) ** 2)
+    return total
+
+
 @njit(cache=True, parallel=True)
 def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha, alpha_expansion, eps,
                     grad, limited, edge_cap):
@@ -50,6 +63,7 @@ def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha
     eps2 = eps * eps
     for i in prange(n):
         ci = np.sqrt(g * depth[i])
+        several = poly_start[i + 1] - poly_start[i] > 1
         for p in range(poly_start[i], poly_start[i + 1]):
             s, e = poly_vert[p], poly_vert[p + 1]
             for k in range(s, e):
@@ -73,8 +87,10 @@ def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha
                         jump = vr - np.sign(vr) * min(abs(gi), abs(gj), abs(vr))
                 pi_ij = -a * lam * jump / np.sqrt(rx * rx + ry * ry + eps2)
                 f = 0.25 * (depth[i] + depth[j]) * pi_ij
-                # an edge reaching over dry land couples no more than edge_cap |r| of it
-                edge = np.sqrt((x[k1] - x[k]) ** 2 + (y[k1] - y[k]) ** 2)
+                # an edge reaching over dry land couples no more than edge_cap |r| of it: the whole
+                # bisector, where a cell met several convex pieces of the domain and it is cut in parts
+                edge = _bisector_length(poly_start, poly_vert, x, y, label, i, j) if several else \
+                    np.sqrt((x[k1] - x[k]) ** 2 + (y[k1] - y[k]) ** 2)
                 r = np.sqrt(rx * rx + ry * ry)
                 if edge > edge_cap * r:
                     f *= edge_cap * r / edge

@@ -1327,8 +1327,47 @@ def voronoi_cells(tri: Triangulation, pieces_packed, spacing: float, walk: bool 
     poly_start, owner, poly_vert, vx, vy, vl = _cells(tri.points, tri.nbr_offsets, tri.nbrs, tri.node_tri,
                                                       tri.simplices, tri.neighbors, tri.circumcentre, xy, lab, nv,
                                                       1e-14 * spacing * spacing, 1e-6 * spacing if walk else np.inf)
+    if nv.shape[0] > 1:
+        poly_start, owner, poly_vert, vx, vy, vl = _connected_parts(tri.points, poly_start, owner, poly_vert,
+                                                                    vx, vy, vl, 1e-9 * spacing)
     area = _areas(poly_start, poly_vert, vx, vy)
     return VoronoiCells(poly_start, owner, poly_vert, vx, vy, vl, area)
+
+
+def _connected_parts(points, poly_start, owner, poly_vert, vx, vy, vl, tol):
+    """Each cell's polygons (one per convex piece it meets) reduced to those joined to the one nearest its
+    node through shared corners (across the pieces' diagonals). In a non-convex domain a node's Voronoi
+    region can meet a piece again beyond a re-entrant corner, out of its sight: where there are no nodes
+    (dry land, a wet edge) such a part is a polygon far from the node, which would carry its water there."""
+    several = np.nonzero(np.diff(poly_start) > 1)[0]
+    drop = []
+    for i in several:
+        polys = list(range(poly_start[i], poly_start[i + 1]))
+        corners = [np.column_stack([vx[poly_vert[p]:poly_vert[p + 1]], vy[poly_vert[p]:poly_vert[p + 1]]])
+                   for p in polys]
+        gaps = [float(np.min(np.linalg.norm(c - points[i], axis=1))) for c in corners]
+        kept = {int(np.argmin(gaps))}
+        grown = True
+        while grown:
+            grown = False
+            for a in range(len(polys)):
+                if a in kept:
+                    continue
+                if any(np.min(np.linalg.norm(corners[a][:, None, :] - corners[b][None, :, :], axis=2)) <= tol
+                       for b in kept):
+                    kept.add(a)
+                    grown = True
+        drop += [polys[a] for a in range(len(polys)) if a not in kept]
+    if not drop:
+        return poly_start, owner, poly_vert, vx, vy, vl
+    keep = np.ones(len(owner), dtype=bool)
+    keep[drop] = False
+    sizes = np.diff(poly_vert)
+    vert_keep = np.repeat(keep, sizes)
+    new_vert = np.concatenate([[0], np.cumsum(sizes[keep])])
+    counts = np.bincount(owner[keep], minlength=len(poly_start) - 1)
+    new_start = np.concatenate([[0], np.cumsum(counts)])
+    return (new_start, owner[keep], new_vert.astype(np.int64), vx[vert_keep], vy[vert_keep], vl[vert_keep])
 
 
 @njit(cache=True)

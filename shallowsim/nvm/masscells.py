@@ -194,8 +194,11 @@ class MassCells:
         return np.bincount(self.poly_owner, weights=self.polygon_areas(), minlength=n_nodes)
 
     def move(self, displacement: np.ndarray, domain_vertices: np.ndarray) -> None:
-        """Move the vertices by `displacement` (V, 2): walls slide (tangential part only), corners stay."""
-        _move(self.vertices, self.kind, np.ascontiguousarray(displacement), domain_vertices)
+        """Move the vertices by `displacement` (V, 2): walls slide (tangential part only), corners stay; a
+        wet-edge vertex that would cross a wall stops on it and slides along it from then on (the front
+        reaching a wall: its cells would else reach beyond it)."""
+        free = self.free if self.free is not None else np.zeros(len(self.vertices), dtype=bool)
+        _move(self.vertices, self.kind, np.ascontiguousarray(displacement), domain_vertices, free)
 
     def distorted(self) -> int:
         """Number of polygons that are inverted, self-intersecting or collapsed (< 5 % of their built area)."""
@@ -393,13 +396,57 @@ def onto_edge(x, y, domain_vertices, k, margin):
 
 
 @njit(cache=True)
-def _move(vertices, kind, displacement, domain_vertices):
+def reentrant(domain_vertices, v):
+    """Whether domain vertex v (counter-clockwise polygon) is a re-entrant corner."""
+    m = domain_vertices.shape[0]
+    a, b, c = domain_vertices[(v - 1) % m], domain_vertices[v], domain_vertices[(v + 1) % m]
+    return (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]) < 0.0
+
+
+@njit(cache=True)
+def _first_crossing(x, y, dx, dy, domain_vertices):
+    """(fraction of the move (dx, dy) from (x, y) at which it first meets a domain edge, that edge), or
+    (2, -1) when it meets none."""
+    m = domain_vertices.shape[0]
+    best, edge = 2.0, -1
+    for k in range(m):
+        ax, ay = domain_vertices[k, 0], domain_vertices[k, 1]
+        ex, ey = domain_vertices[(k + 1) % m, 0] - ax, domain_vertices[(k + 1) % m, 1] - ay
+        den = dx * ey - dy * ex
+        if den == 0.0:
+            continue
+        s = ((ax - x) * ey - (ay - y) * ex) / den      # along the move
+        t = ((ax - x) * dy - (ay - y) * dx) / den      # along the edge
+        if 0.0 <= s <= 1.0 and 0.0 <= t <= 1.0 and s < best:
+            best, edge = s, k
+    return best, edge
+
+
+@njit(cache=True)
+def _move(vertices, kind, displacement, domain_vertices, free):
     for v in range(vertices.shape[0]):
         k = kind[v]
         if k == CORNER:
             continue
         dx, dy = displacement[v, 0], displacement[v, 1]
+        if k == INTERIOR and free[v]:
+            s, edge = _first_crossing(vertices[v, 0], vertices[v, 1], dx, dy, domain_vertices)
+            if edge >= 0:   # caught by the wall it meets: from here on it slides along it
+                kind[v] = edge
+                vertices[v, 0], vertices[v, 1] = onto_edge(vertices[v, 0] + s * dx, vertices[v, 1] + s * dy,
+                                                           domain_vertices, edge, 1e-9)
+                continue
         if k >= 0:   # slide: keep the tangential part and stay on the edge segment
+            m = domain_vertices.shape[0]
+            ax, ay = domain_vertices[k, 0], domain_vertices[k, 1]
+            ex, ey = domain_vertices[(k + 1) % m, 0] - ax, domain_vertices[(k + 1) % m, 1] - ay
+            t = ((vertices[v, 0] + dx - ax) * ex + (vertices[v, 1] + dy - ay) * ey) / (ex * ex + ey * ey)
+            if (t < 0.0 and reentrant(domain_vertices, k)) or (t > 1.0 and reentrant(domain_vertices, (k + 1) % m)):
+                # slid past a re-entrant corner: on along the wall's line, which runs into the water there,
+                # and free from the wall (held at the corner, its cells would stay behind the flow)
+                kind[v] = INTERIOR
+                vertices[v, 0], vertices[v, 1] = ax + t * ex, ay + t * ey
+                continue
             vertices[v, 0], vertices[v, 1] = onto_edge(vertices[v, 0] + dx, vertices[v, 1] + dy, domain_vertices,
                                                        k, 1e-9)
         else:

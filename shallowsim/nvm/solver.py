@@ -355,7 +355,7 @@ class NVMSolver(Method):
             velocity[buffered] = self.buffers.velocity_of(frame_of)[buffered]
         walls.slide(velocity, node_kind, self.domain, self.params.columns)
         return walls.keep_on_walls(state.position, velocity, node_kind, state.arrays["corner_position"],
-                                   self.domain)
+                                   self.domain, self.spacing)
 
     def stable_dt(self, state, cfl: float) -> float:
         """dt = CFL min_I sqrt(A_I) / max_I (c_I + |u_I|), on the Voronoi cell sizes (SPEC §3)."""

@@ -15,6 +15,8 @@ from .masscells import CORNER, INTERIOR, onto_edge, vertex_kinds
 
 INTERIOR_NODE = INTERIOR   # node_kind of a node off the walls
 CORNER_NODE = CORNER       # ... of a node at a domain corner; k >= 0: slides along edge k
+WALL_END = 1e-6            # wall nodes stay this fraction of their edge off its ends
+CORNER_GAP = 0.25          # ... and this many spacings off a corner another node holds
 
 
 def node_kinds(position: np.ndarray, domain: Domain, spacing: float) -> np.ndarray:
@@ -29,10 +31,23 @@ def slide(vectors: np.ndarray, node_kind: np.ndarray, domain: Domain, along_x_on
 
 
 def keep_on_walls(position: np.ndarray, velocity: np.ndarray, node_kind: np.ndarray,
-                  corner_position: np.ndarray, domain: Domain) -> int:
+                  corner_position: np.ndarray, domain: Domain, spacing: float) -> int:
     """Wall nodes back onto their wall segment, corners in place, interior nodes inside the domain
-    (reflected); returns how many interior nodes were reflected."""
-    _project_onto_walls(position, node_kind, corner_position, domain.vertices)
+    (reflected); returns how many interior nodes were reflected.
+
+    A wall node that reaches the end of its segment where no node holds the corner (a wet edge
+    arriving at a corner of dry land, whose corner node was dropped with the dry ones) becomes that
+    corner's node and stops there, as a corner node of a wet domain does: kept off the end, the
+    nodes of the two walls would meet in the corner and their cells shrink to nothing. A corner held
+    by a node keeps the others CORNER_GAP spacings off, their velocity into it removed there (their
+    cells, and the time step, shrank without bound: 0.4 mm off a corner took the step down 125 x)."""
+    vertices = domain.vertices
+    held = np.zeros(len(vertices), dtype=np.bool_)
+    corners = corner_position[node_kind == CORNER_NODE]
+    if len(corners):
+        gap = np.linalg.norm(vertices[:, None, :] - corners[None, :, :], axis=2)
+        held[np.min(gap, axis=1) <= 1e-9 * float(np.max(np.ptp(vertices, axis=0)))] = True
+    _project_onto_walls(position, velocity, node_kind, corner_position, vertices, held, CORNER_GAP * spacing)
     inner = np.nonzero(node_kind == INTERIOR_NODE)[0]
     outside = inner[~points_in_polygon(position[inner], domain.vertices)]
     if len(outside) == 0:   # the usual case: one compiled pass, no copies
@@ -62,15 +77,40 @@ def _slide(vectors, node_kind, vertices, along_x_only):
 
 
 @njit(cache=True)
-def _project_onto_walls(position, node_kind, corner_position, vertices):
-    """Wall nodes to the nearest point of their segment, kept off its ends; corners to their place."""
+def _project_onto_walls(position, velocity, node_kind, corner_position, vertices, held, corner_gap):
+    """Wall nodes to the nearest point of their segment, kept off its ends (corner_gap off a corner
+    `held` by a node), unless that end's corner is not held: then the node takes it (see keep_on_walls);
+    corners to their place."""
+    m = vertices.shape[0]
     for i in range(position.shape[0]):
         k = node_kind[i]
         if k == CORNER_NODE:
             position[i, 0] = corner_position[i, 0]
             position[i, 1] = corner_position[i, 1]
-        elif k >= 0:
-            position[i, 0], position[i, 1] = onto_edge(position[i, 0], position[i, 1], vertices, k, 1e-6)
+        if k < 0:
+            continue
+        k1 = (k + 1) % m
+        ax, ay = vertices[k, 0], vertices[k, 1]
+        ex, ey = vertices[k1, 0] - ax, vertices[k1, 1] - ay
+        length2 = ex * ex + ey * ey
+        t = ((position[i, 0] - ax) * ex + (position[i, 1] - ay) * ey) / length2
+        gap = corner_gap / np.sqrt(length2)
+        lo = max(WALL_END, gap) if held[k] else WALL_END
+        hi = 1.0 - (max(WALL_END, gap) if held[k1] else WALL_END)
+        end = k if t <= lo else (k1 if t >= hi else -1)
+        if end >= 0 and not held[end]:
+            held[end] = True
+            node_kind[i] = CORNER_NODE
+            corner_position[i, 0], corner_position[i, 1] = vertices[end, 0], vertices[end, 1]
+            position[i, 0], position[i, 1] = vertices[end, 0], vertices[end, 1]
+            velocity[i, 0] = velocity[i, 1] = 0.0
+            continue
+        along = (velocity[i, 0] * ex + velocity[i, 1] * ey) / length2
+        if (t < lo and along < 0.0) or (t > hi and along > 0.0):   # stopped short of a held corner
+            velocity[i, 0] -= along * ex
+            velocity[i, 1] -= along * ey
+        t = min(max(t, lo), hi) if lo < hi else 0.5
+        position[i, 0], position[i, 1] = ax + t * ex, ay + t * ey
 
 
 def boundary_codes(node_kind: np.ndarray, frame_of: np.ndarray, frame_kinds: list[str]) -> np.ndarray:
