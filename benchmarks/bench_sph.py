@@ -94,10 +94,14 @@ def _one(n: int, threads: int, steps: int, form: str, correction: str, viscosity
     step = float(np.median(times))
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss   # before the k-d tree's own memory
     radius = solver.support * float(np.max(state.arrays["smoothing_length"]))
-    t0 = time.perf_counter()
-    tree = cKDTree(pos)
-    pairs = tree.query_pairs(radius, output_type="ndarray")
-    kdtree = time.perf_counter() - t0
+    kdtree_times = []   # as many calls as steps, and the median of each: one call is as noisy as one step
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        tree = cKDTree(pos)
+        pairs = tree.query_pairs(radius, output_type="ndarray")
+        kdtree_times.append(time.perf_counter() - t0)
+        del tree
+    kdtree = float(np.median(kdtree_times))
     return {"N": n, "threads": threads, "step_seconds": step,
             "particle_steps_per_second": n / step, "kdtree_query_pairs_seconds": kdtree,
             "step_over_query_pairs": step / kdtree, "pairs_per_particle": 2 * len(pairs) / n,
