@@ -1339,35 +1339,56 @@ def _connected_parts(points, poly_start, owner, poly_vert, vx, vy, vl, tol):
     node through shared corners (across the pieces' diagonals). In a non-convex domain a node's Voronoi
     region can meet a piece again beyond a re-entrant corner, out of its sight: where there are no nodes
     (dry land, a wet edge) such a part is a polygon far from the node, which would carry its water there."""
-    several = np.nonzero(np.diff(poly_start) > 1)[0]
-    drop = []
-    for i in several:
-        polys = list(range(poly_start[i], poly_start[i + 1]))
-        corners = [np.column_stack([vx[poly_vert[p]:poly_vert[p + 1]], vy[poly_vert[p]:poly_vert[p + 1]]])
-                   for p in polys]
-        gaps = [float(np.min(np.linalg.norm(c - points[i], axis=1))) for c in corners]
-        kept = {int(np.argmin(gaps))}
+    keep = _joined_polygons(points, poly_start, poly_vert, vx, vy, tol)
+    if np.all(keep):
+        return poly_start, owner, poly_vert, vx, vy, vl
+    sizes = np.diff(poly_vert)
+    vert_keep = np.repeat(keep, sizes)
+    new_vert = np.concatenate([[0], np.cumsum(sizes[keep])]).astype(np.int64)
+    counts = np.bincount(owner[keep], minlength=len(poly_start) - 1)
+    new_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return new_start, owner[keep], new_vert, vx[vert_keep], vy[vert_keep], vl[vert_keep]
+
+
+@njit(cache=True)
+def _joined_polygons(points, poly_start, poly_vert, vx, vy, tol):
+    """Mask of the polygons kept by _connected_parts (all of a one-polygon cell's)."""
+    keep = np.ones(poly_vert.shape[0] - 1, dtype=np.bool_)
+    tol2 = tol * tol
+    for i in range(poly_start.shape[0] - 1):
+        first, last = poly_start[i], poly_start[i + 1]
+        if last - first < 2:
+            continue
+        nearest, best = first, np.inf
+        for p in range(first, last):
+            for k in range(poly_vert[p], poly_vert[p + 1]):
+                d = (vx[k] - points[i, 0]) ** 2 + (vy[k] - points[i, 1]) ** 2
+                if d < best:
+                    nearest, best = p, d
+        joined = np.zeros(last - first, dtype=np.bool_)
+        joined[nearest - first] = True
         grown = True
         while grown:
             grown = False
-            for a in range(len(polys)):
-                if a in kept:
+            for p in range(first, last):
+                if joined[p - first]:
                     continue
-                if any(np.min(np.linalg.norm(corners[a][:, None, :] - corners[b][None, :, :], axis=2)) <= tol
-                       for b in kept):
-                    kept.add(a)
-                    grown = True
-        drop += [polys[a] for a in range(len(polys)) if a not in kept]
-    if not drop:
-        return poly_start, owner, poly_vert, vx, vy, vl
-    keep = np.ones(len(owner), dtype=bool)
-    keep[drop] = False
-    sizes = np.diff(poly_vert)
-    vert_keep = np.repeat(keep, sizes)
-    new_vert = np.concatenate([[0], np.cumsum(sizes[keep])])
-    counts = np.bincount(owner[keep], minlength=len(poly_start) - 1)
-    new_start = np.concatenate([[0], np.cumsum(counts)])
-    return (new_start, owner[keep], new_vert.astype(np.int64), vx[vert_keep], vy[vert_keep], vl[vert_keep])
+                for q in range(first, last):
+                    if not joined[q - first]:
+                        continue
+                    for k in range(poly_vert[p], poly_vert[p + 1]):
+                        for m in range(poly_vert[q], poly_vert[q + 1]):
+                            if (vx[k] - vx[m]) ** 2 + (vy[k] - vy[m]) ** 2 <= tol2:
+                                joined[p - first] = True
+                                break
+                        if joined[p - first]:
+                            break
+                    if joined[p - first]:
+                        grown = True
+                        break
+        for p in range(first, last):
+            keep[p] = joined[p - first]
+    return keep
 
 
 @njit(cache=True)
