@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from scipy.spatial import cKDTree
 
 from ..geometry import Domain, points_in_polygon
 from ..state import BUFFER_IN, BUFFER_OUT, FLUID, ON_WALL
@@ -44,9 +45,9 @@ def keep_on_walls(position: np.ndarray, velocity: np.ndarray, node_kind: np.ndar
     vertices = domain.vertices
     held = np.zeros(len(vertices), dtype=np.bool_)
     corners = corner_position[node_kind == CORNER_NODE]
-    if len(corners):
-        gap = np.linalg.norm(vertices[:, None, :] - corners[None, :, :], axis=2)
-        held[np.min(gap, axis=1) <= 1e-9 * float(np.max(np.ptp(vertices, axis=0)))] = True
+    if len(corners):   # the domain vertex each corner node stands on
+        gap, vertex = cKDTree(vertices).query(corners)
+        held[vertex[gap <= 1e-9 * float(np.max(np.ptp(vertices, axis=0)))]] = True
     _project_onto_walls(position, velocity, node_kind, corner_position, vertices, held, CORNER_GAP * spacing)
     inner = np.nonzero(node_kind == INTERIOR_NODE)[0]
     outside = inner[~points_in_polygon(position[inner], domain.vertices)]
