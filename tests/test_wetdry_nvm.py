@@ -13,7 +13,9 @@ import pytest
 from click.testing import CliRunner
 
 from conftest import run_case
+from shallowsim import api
 from shallowsim.analysis import reference_errors
+from shallowsim.case import load_case
 from shallowsim.cli import main
 from shallowsim.geometry import Domain
 from shallowsim.nvm import walls
@@ -246,8 +248,6 @@ checks: {{energy_growth: 1.0e-9}}   # a closed domain: the energy may only fall
 
 
 def _dry_valley(tmp_path, name, polygon, end):
-    from shallowsim import api
-    from shallowsim.case import load_case
     path = tmp_path / f"{name}.yaml"
     path.write_text(DRY_VALLEY.format(name=name, polygon=polygon, end=end))
     case = load_case(path, [])

@@ -445,10 +445,9 @@ def _move(vertices, kind, displacement, domain_vertices, free):
                 # slid past a re-entrant corner: on along the wall's line, which runs into the water there,
                 # and free from the wall (held at the corner, its cells would stay behind the flow)
                 kind[v] = INTERIOR
-                vertices[v, 0], vertices[v, 1] = ax + t * ex, ay + t * ey
-                continue
-            vertices[v, 0], vertices[v, 1] = onto_edge(vertices[v, 0] + dx, vertices[v, 1] + dy, domain_vertices,
-                                                       k, 1e-9)
+            else:   # onto the segment, as onto_edge does, from the projection already at hand
+                t = min(max(t, 1e-9), 1.0 - 1e-9)
+            vertices[v, 0], vertices[v, 1] = ax + t * ex, ay + t * ey
         else:
             vertices[v, 0] += dx
             vertices[v, 1] += dy

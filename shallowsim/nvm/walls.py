@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry import Domain, points_in_polygon
 from ..state import BUFFER_IN, BUFFER_OUT, FLUID, ON_WALL
-from .masscells import CORNER, INTERIOR, onto_edge, vertex_kinds
+from .masscells import CORNER, INTERIOR, vertex_kinds
 
 INTERIOR_NODE = INTERIOR   # node_kind of a node off the walls
 CORNER_NODE = CORNER       # ... of a node at a domain corner; k >= 0: slides along edge k
