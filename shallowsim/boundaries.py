@@ -116,8 +116,9 @@ class EdgeFrame:
 
     def coordinates(self, position):
         """(distance inside along the normal, offset along the tangent) of each point."""
-        rel = position - self.origin
-        return rel @ self.normal, rel @ self.tangent
+        x = position[:, 0] - self.origin[0]   # by components: a (n, 2) @ (2,) product costs more on small n
+        y = position[:, 1] - self.origin[1]
+        return x * self.normal[0] + y * self.normal[1], x * self.tangent[0] + y * self.tangent[1]
 
     def facing(self, position):
         """Points whose projection falls on the edge (with a lane's tolerance at the ends)."""

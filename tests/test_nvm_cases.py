@@ -374,8 +374,8 @@ def test_vertex_weights_are_computed_again_only_near_nodes_that_moved():
                        fixed_width=True)
 
     method._geometry(state)
-    method._weights_basis = (mass, state.position.copy())
     method.vertex_weights = kept = full()
+    method._weights_basis = (mass, method._no_nodes, kept, state.position.copy())
     step = nvm_solver.WEIGHTS_REFRESH * method.spacing
     start = state.position.copy()
     state.position[:] = start + [0.45 * step, 0.0]          # everyone, below half the distance: kept
@@ -390,4 +390,4 @@ def test_vertex_weights_are_computed_again_only_near_nodes_that_moved():
     refreshed, exact = _weight_rows(method.vertex_weights), _weight_rows(full())
     assert [r[0] for r in refreshed] == [r[0] for r in exact]
     assert max(np.max(np.abs(a[1] - b[1])) for a, b in zip(refreshed, exact)) < 1e-12
-    assert method._weights_basis[1][7] == pytest.approx(state.position[7])
+    assert method._weights_basis[3][7] == pytest.approx(state.position[7])

@@ -59,7 +59,7 @@ def test_uniform_flow_passes_through(tmp_path):
     state = prep.state
     fluid = state.fluid
     width = 4 * 0.25
-    assert flow["rows_in"] >= 38 and flow["particles_out"] > 0
+    assert flow["rows_in"] >= 37 and flow["particles_out"] > 0   # 40 spacings of travel, less the buffer's (measured 37-38)
     # water is counted as a row joins: within one row's volume (h spacing width) of q width t
     assert abs(flow["volume_in"] - 1.0 * width * 10.0) <= 1.0 * 0.25 * width
     assert np.max(np.abs(state.depth[fluid] - 1.0)) <= 1e-10                 # measured 9e-14

@@ -97,6 +97,8 @@ class NVMSolver(Method):
         self.g = float(g)
         self.spacing = float(spacing)
         self.mode = SIBSON if params.interpolation == "sibson" else LAPLACE
+        self._vertex_tree = cKDTree(domain.vertices)   # corner nodes -> their domain vertex
+        self._corner_shares = walls.corner_shares(domain)
         self.pieces = geo.convex_pieces(domain)
         self.packed = geo.pieces_arrays(self.pieces)
         self.convex = len(self.pieces) == 1
@@ -105,7 +107,9 @@ class NVMSolver(Method):
         self.cells: geo.VoronoiCells | None = None
         self.mass: MassCells | None = None
         self.vertex_weights = None
-        self._weights_basis = None   # (mass cells, node positions) the vertex weights were computed for
+        # (mass cells, node mask, weights, node positions) of the kept interpolation weights (_kept_weights)
+        self._weights_basis = None
+        self._free_split = None     # (mass cells, inflow nodes, interpolated vertices, owner-mean parts)
         self.wet_edge = False       # dry land in the domain: the mass cells end at a wet edge
         self.counts = {"remaps": 0, "triangulations": 0, "qhull_rebuilds": 0, "merges": 0, "splits": 0,
                        "vertex_weights": 0, "vertex_weight_rows": 0}
@@ -188,38 +192,43 @@ class NVMSolver(Method):
             self.counts["qhull_rebuilds"] += int(rebuilt)
         self.cells = geo.voronoi_cells(self.tri, self.packed, self.spacing)
 
-    def _refresh_weights(self, state, mass) -> None:
-        """The vertices' interpolation weights, computed again where they have gone stale: all of them
-        for new mass cells, else the rows of the vertices near a node that has moved more than half of
-        WEIGHTS_REFRESH spacings since its rows were computed (a node's old positions are at most that
-        far behind, so no row is older than WEIGHTS_REFRESH spacings). Near: the row holds the node or a
-        node within two Delaunay edges of it (one edge, where the node can have become a natural
-        neighbour, left rows stale enough to ring behind the 10 m / 1 m bore). Between
-        refreshes the cells follow the nodes by the same partition of unity, and the vertex forces go
-        back to the nodes by the weights that moved the vertices (the compatible form's balance of work)."""
-        basis = self._weights_basis
-        if (basis is None or basis[0] is not mass or basis[1].shape != state.position.shape
-                or self.vertex_weights.width is None):
-            self.vertex_weights = weights(self.tri, mass.vertices, self._start_triangles(mass.hint_node),
-                                          self.mode, fixed_width=True)
-            self._weights_basis = (mass, state.position.copy())
+    def _kept_weights(self, state, key, points: np.ndarray, hint_nodes: np.ndarray):
+        """(weights of `points`, changed): the natural-neighbour weights kept from the last call with the
+        same `key` (the mass cells and the node mask the caller's split depends on), computed again where
+        they have gone stale: all of them for a new key, else the rows of the points near a node that has
+        moved more than half of WEIGHTS_REFRESH spacings since its rows were computed (a node's old
+        positions are at most that far behind, so no row is older than WEIGHTS_REFRESH spacings). Near:
+        the row holds the node or a node within two Delaunay edges of it (one edge, where the node can
+        have become a natural neighbour, left rows stale enough to ring behind the 10 m / 1 m bore).
+        Between refreshes the cells follow the nodes by the same partition of unity, and the vertex
+        forces go back to the nodes by the weights that moved the vertices (the compatible form's
+        balance of work)."""
+        kept = self._weights_basis
+        if (kept is None or kept[0] is not key[0] or kept[3].shape != state.position.shape
+                or len(kept[1]) != len(key[1]) or not np.array_equal(kept[1], key[1])):
+            fresh = weights(self.tri, points, self._start_triangles(hint_nodes), self.mode, fixed_width=True)
+            self._weights_basis = (key[0], key[1], fresh, state.position.copy())
             self.counts["vertex_weights"] += 1
-            return
-        kept = self.vertex_weights
-        moved, rows = stale_rows(kept, state.position, basis[1], 0.5 * WEIGHTS_REFRESH * self.spacing,
+            return fresh, True
+        kept_weights, basis = kept[2], kept[3]
+        moved, rows = stale_rows(kept_weights, state.position, basis, 0.5 * WEIGHTS_REFRESH * self.spacing,
                                  self.tri.simplices)
         if len(rows) == 0:
-            return
-        start = self._start_triangles(mass.hint_node)   # only on the steps that refresh rows
+            return kept_weights, False
+        start = self._start_triangles(hint_nodes)   # only on the steps that refresh rows
         refreshed = None
-        if len(rows) <= len(mass.vertices) // 2:   # else one pass over all is as cheap
-            refreshed = refresh_rows(kept, rows, self.tri, mass.vertices[rows], start[rows], self.mode)
+        if len(rows) <= len(points) // 2:   # else one pass over all is as cheap
+            refreshed = refresh_rows(kept_weights, rows, self.tri, points[rows], start[rows], self.mode)
         if refreshed is None:
-            refreshed = weights(self.tri, mass.vertices, start, self.mode, fixed_width=True)
-        self.vertex_weights = refreshed
-        basis[1][moved] = state.position[moved]
+            refreshed = weights(self.tri, points, start, self.mode, fixed_width=True)
+        self._weights_basis = (key[0], key[1], refreshed, basis)
+        basis[moved] = state.position[moved]
         self.counts["vertex_weights"] += 1
         self.counts["vertex_weight_rows"] += len(rows)
+        return refreshed, True
+
+    def _forget_weights(self) -> None:
+        self._weights_basis = self._free_split = None
 
     def _start_triangles(self, nodes: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.maximum(self.tri.node_tri[nodes], 0))
@@ -237,25 +246,34 @@ class NVMSolver(Method):
             state.volume[buffered] = state.depth[buffered] * areas[buffered]
         mass = self.mass
         if mass.free is None or not np.any(mass.free):
-            self._refresh_weights(state, mass)
+            self.vertex_weights, _ = self._kept_weights(state, (mass, self._no_nodes), mass.vertices, mass.hint_node)
             return
-        self._weights_basis = None   # at a wet edge the free vertices follow their owners: every step
-        parts, by_owners = [mass.free_weights], mass.free
+        # at a wet edge or an open edge the free vertices follow their owners' mean, the others are
+        # interpolated; the split changes with the cells and with the nodes in inflow buffers
         inflow = self._inflow_buffer_nodes(state)
-        if np.any(inflow):
-            # an inflow buffer row moves as a block with its edge: its cells' vertices follow its nodes
-            # only, so each row carries in exactly the water its piston swept
-            owner_of = np.repeat(mass.poly_owner, np.diff(mass.poly_vert))
-            rigid = np.zeros(len(mass.vertices), dtype=bool)
-            rigid[mass.vert_index[inflow[owner_of]]] = True
-            parts = [mass.owner_mean(rigid, inflow), mass.owner_mean(mass.free & ~rigid)]
-            by_owners = mass.free | rigid
-        inner = np.nonzero(~by_owners)[0]
-        inner_weights = weights(self.tri, mass.vertices[inner], self._start_triangles(mass.hint_node[inner]),
-                                self.mode)
-        self.vertex_weights = merge_weights(len(mass.vertices),
-                                            (inner, inner_weights.offsets, inner_weights.index, inner_weights.weight),
-                                            *parts, n_nodes=state.n)
+        split = self._free_split
+        if split is None or split[0] is not mass or not np.array_equal(split[1], inflow):
+            parts, by_owners = [mass.free_weights], mass.free
+            if np.any(inflow):
+                # an inflow buffer row moves as a block with its edge: its cells' vertices follow its nodes
+                # only, so each row carries in exactly the water its piston swept
+                owner_of = np.repeat(mass.poly_owner, np.diff(mass.poly_vert))
+                rigid = np.zeros(len(mass.vertices), dtype=bool)
+                rigid[mass.vert_index[inflow[owner_of]]] = True
+                parts = [mass.owner_mean(rigid, inflow), mass.owner_mean(mass.free & ~rigid)]
+                by_owners = mass.free | rigid
+            split = self._free_split = (mass, inflow, np.nonzero(~by_owners)[0], parts)
+        inner, parts = split[2], split[3]
+        if self.wet_edge:   # every step: kept rows let a dry-bed front meeting a wall collapse the step 2 000 x
+            inner_weights, changed = weights(self.tri, mass.vertices[inner],
+                                             self._start_triangles(mass.hint_node[inner]), self.mode), True
+        else:
+            inner_weights, changed = self._kept_weights(state, (mass, inflow), mass.vertices[inner],
+                                                        mass.hint_node[inner])
+        if changed:
+            self.vertex_weights = merge_weights(len(mass.vertices),
+                                                (inner, inner_weights.offsets, inner_weights.index,
+                                                 inner_weights.weight), *parts, n_nodes=state.n)
 
     def _inflow_buffer_nodes(self, state) -> np.ndarray:
         frame_of = state.arrays["frame_of"]
@@ -320,6 +338,7 @@ class NVMSolver(Method):
         return acc
 
     _no_gradient = np.zeros((1, 2, 2))
+    _no_nodes = np.zeros(0, dtype=bool)
 
     def _relax(self, time: float) -> None:
         """nvm.relax: the vertices drift down the potential energy at the velocity of the last evaluation,
@@ -357,17 +376,33 @@ class NVMSolver(Method):
         return walls.keep_on_walls(state.position, velocity, node_kind, state.arrays["corner_position"],
                                    self.domain, self.spacing)
 
+    def _step_areas(self, state) -> np.ndarray:
+        """The squared lengths of the time step, per node."""
+        if self.params.columns:   # a cross-section moves as one: its length is its width along x
+            column_of = state.arrays["column_of"]
+            (_, y0), (_, y1) = self.domain.bounds
+            width = np.bincount(column_of, self.cells.area) / (y1 - y0)
+            return (width ** 2)[column_of]
+        if self.wet_edge:
+            # not at a wet edge: with the mirrored step the energy of a dry-bed dam break grew at its front
+            # (step 11, 4 m spacing: 0.06 %); the walls' half cells keep that step down
+            return self.cells.area
+        return walls.mirrored_areas(self.cells.area, state.arrays["node_kind"], state.arrays["corner_position"],
+                                    self._vertex_tree, self._corner_shares)
+
     def stable_dt(self, state, cfl: float) -> float:
-        """dt = CFL min_I sqrt(A_I) / max_I (c_I + |u_I|), on the Voronoi cell sizes (SPEC §3)."""
+        """dt = CFL min_I sqrt(A_I) / max_I (c_I + |u_I|), on the Voronoi cell sizes (SPEC §3), a wall
+        node's with its mirror image across the wall (walls.mirrored_areas)."""
         signal = np.sqrt(self.g * state.depth) + np.linalg.norm(state.velocity, axis=1)
-        return cfl * float(np.sqrt(np.min(self.cells.area))) / float(np.max(signal))
+        return cfl * float(np.sqrt(np.min(self._step_areas(state)))) / float(np.max(signal))
 
     def time_step_cause(self, state) -> str:
-        """dt = CFL sqrt(min A) / max (c + |u|): the node of the smallest Voronoi cell and the fastest one."""
+        """dt = CFL sqrt(min A) / max (c + |u|): the node of the smallest cell and the fastest one."""
         signal = np.sqrt(self.g * np.maximum(state.depth, 0.0)) + np.linalg.norm(state.velocity, axis=1)
-        small = int(np.argmin(self.cells.area))
+        areas = self._step_areas(state)
+        small = int(np.argmin(areas))
         fast = int(np.argmax(signal))
-        return (f"smallest cell {self.cells.area[small]:.3g} m^2 at {describe_particle(state, small).replace('particle', 'node')}; "
+        return (f"smallest cell {areas[small]:.3g} m^2 (mirrored at walls) at {describe_particle(state, small).replace('particle', 'node')}; "
                 f"fastest signal {signal[fast]:.3g} m/s at {describe_particle(state, fast).replace('particle', 'node')}")
 
     def check(self, state) -> str | None:
@@ -391,7 +426,7 @@ class NVMSolver(Method):
         if change is None:
             return False
         keep, renumber, volume, merges, splits = change
-        self._weights_basis = None   # the nodes are renumbered
+        self._forget_weights()   # the nodes are renumbered
         old_mass = self.mass
         old_mass.poly_owner = renumber[old_mass.poly_owner]   # the old cells, owned by the surviving nodes
         self.counts["merges"] += merges
@@ -410,7 +445,7 @@ class NVMSolver(Method):
         change = self.buffers.exchange(state.position, state.volume, state.arrays["frame_of"])
         if change is None:
             return False
-        self._weights_basis = None   # nodes in and out: renumbered
+        self._forget_weights()   # nodes in and out: renumbered
         self.mass, rebuilt = self.buffers.apply(change, state, self.mass, self.domain, self.bed_field)
         if rebuilt:
             self._change_nodes(change.keep, state.position[np.count_nonzero(change.keep):])

@@ -114,6 +114,30 @@ def _project_onto_walls(position, velocity, node_kind, corner_position, vertices
         position[i, 0], position[i, 1] = ax + t * ex, ay + t * ey
 
 
+def corner_shares(domain: Domain) -> np.ndarray:
+    """2 pi / (interior angle) at each vertex of the domain: how many mirror images of a corner cell
+    across its two walls make a full cell (4 at a right angle, 4/3 at a re-entrant one)."""
+    vertices = domain.vertices
+    incoming = vertices - np.roll(vertices, 1, axis=0)
+    outgoing = np.roll(vertices, -1, axis=0) - vertices
+    turn = np.arctan2(incoming[:, 0] * outgoing[:, 1] - incoming[:, 1] * outgoing[:, 0],
+                      np.sum(incoming * outgoing, axis=1))   # > 0 at a convex corner (counter-clockwise)
+    return 2.0 * np.pi / (np.pi - turn)
+
+
+def mirrored_areas(area: np.ndarray, node_kind: np.ndarray, corner_position: np.ndarray, vertex_tree,
+                   shares: np.ndarray) -> np.ndarray:
+    """The cells as the nodes' motion sees them: a slip wall is a plane of symmetry, so a wall node's
+    cell with its mirror image is twice its area, a corner node's 2 pi / angle times (corner_shares).
+    The time step's length is the square root of the smallest (a wall row's half cells do not halve it)."""
+    mirrored = np.array(area, dtype=float)
+    mirrored[node_kind >= 0] *= 2.0
+    corner = np.nonzero(node_kind == CORNER_NODE)[0]
+    if len(corner):
+        mirrored[corner] *= shares[vertex_tree.query(corner_position[corner])[1]]
+    return mirrored
+
+
 def boundary_codes(node_kind: np.ndarray, frame_of: np.ndarray, frame_kinds: list[str]) -> np.ndarray:
     """state.boundary: ON_WALL on a wall, BUFFER_IN / BUFFER_OUT in an inflow / outflow buffer, else FLUID."""
     code = np.where(node_kind != INTERIOR_NODE, ON_WALL, FLUID).astype(np.int8)
