@@ -262,6 +262,56 @@ def test_limited_viscosity_sharpens_without_new_oscillations():
     assert limited["TV_axis"] >= limited["TV_reference"] - 0.02   # the measure sees the whole profile
 
 
+def test_viscosity_switch_spares_a_smooth_compression_and_keeps_a_shock(tmp_path):
+    """nvm.viscosity_switch (theta, 0.05 by default): where nodes approach, the viscosity takes the limited
+    jump (the part of the velocity jump a linear field does not explain) unless the pair's depths differ
+    by theta or more. A smooth compression on uniform water: the default's interior forces vanish
+    (measured 2e-15 against 0.026 with the switch off); the nodes next to a 20 % depth step keep forces
+    of the full jump's size."""
+    from shallowsim.nvm.forces import limited_gradients, viscous_forces
+    path = tmp_path / "box.yaml"
+    path.write_text(textwrap.dedent(BOX.replace("END", "1.0").replace("NVM", "{}")))
+    prep = simulation.prepare(load_case(path, []))
+    method, pos = prep.method, prep.state.position
+    cells = method.cells
+    x = pos[:, 0] - 50.0   # u_x = -0.02 - 2e-4 x: compressive everywhere, and not uniformly (that nets to 0)
+    velocity = np.ascontiguousarray(np.column_stack([-0.02 * x - 1e-4 * x * x, np.zeros(len(pos))]))
+    interior = np.min(np.column_stack([pos, 100.0 - pos]), axis=1) > 3 * method.spacing
+    grad = limited_gradients(cells.poly_start, cells.poly_vert, cells.label, pos, velocity)
+
+    def force(depth, switch):
+        return viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, pos, velocity,
+                              depth, 9.81, 1.5, 1.0, 0.01 * method.spacing, grad, True, np.inf, switch)[interior]
+
+    uniform = np.ones(len(pos))
+    assert method.params.viscosity_switch == 0.05
+    full = np.abs(force(uniform, 0.0)).max()
+    assert full > 1e-3
+    assert np.abs(force(uniform, 0.05)).max() <= 1e-10 * full
+    left = pos[:, 0] < 50.0
+    step = np.where(left, 1.2, 1.0)   # every pair across x = 50 differs by 20 % > theta
+    assert np.all(np.diff(cells.poly_start) == 1)   # a convex box: one polygon per cell
+    labels = [cells.label[cells.poly_vert[i]:cells.poly_vert[i + 1]] for i in range(len(pos))]
+    across = np.array([np.any((labels[i] >= 0) & (left[np.maximum(labels[i], 0)] != left[i]))
+                       for i in range(len(pos))])[interior]
+    switched, off = np.abs(force(step, 0.05)).max(axis=1), np.abs(force(step, 0.0)).max(axis=1)
+    assert np.all(switched[~across] <= 1e-10 * full)          # smooth on either side: spared
+    # the step's pairs keep their full jump: as large as the whole field's (measured 22 x, 10 x off's)
+    assert np.all(switched[across] >= full) and np.all(switched[across] >= off[across])
+
+
+def test_viscosity_switch_sharpens_the_cylinder():
+    """The cylinder (10 000 nodes, polar, t = 5 s), perturbation L1 against the radial reference: 0.579
+    with the full jump where nodes approach, 0.507 with the switch (the default); the 5 cm front is a
+    smooth compression until it steepens."""
+    errors = {}
+    for switch in (0.0, 0.05):
+        case, prep, result = run_in_memory("cylindrical", [f"nvm.viscosity_switch={switch}"])
+        assert result.status == "completed", result.message
+        errors[switch] = reference_errors(case, prep.method, prep.state)["perturbation_L1"]
+    assert errors[0.05] <= 0.53 and errors[0.0] >= 0.56
+
+
 # --------------------------------------------------------------------------- the odd-even mode (issue 13)
 def test_node_forces_miss_the_odd_even_mode_that_the_relaxation_damps(tmp_path):
     """On a hex lattice a depth alternating row to row pushes the mass-cell vertices but gives the

@@ -48,14 +48,16 @@ def _bisector_length(poly_start, poly_vert, x, y, label, i, j):
 
 @njit(cache=True, parallel=True)
 def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha, alpha_expansion, eps,
-                    grad, limited, edge_cap):
+                    grad, limited, edge_cap, switch=0.0):
     """Rusanov viscosity as an antisymmetric flux h_IJ Pi_IJ / 2 through each Voronoi edge (a force).
 
     With `limited`, where the nodes recede the jump (u_I - u_J).r (r = x_I - x_J) loses the part a
     linear field explains, minmod(r^T G_I r, r^T G_J r, jump) with G the limited velocity
     gradients: zero inside a rarefaction fan, the full jump at its kinks, never of the opposite
     sign (MUSCL-type). Where they approach (shocks) the full jump stays: limiting there too
-    raised the overshoot behind the shock (README). The jump is symmetric in I and J, so the
+    raised the overshoot behind the shock (README), unless `switch` (theta > 0): then an approaching
+    pair's jump is the limited one blended with the full one by min(1, |h_I - h_J| / (theta min h)),
+    full across a shock, limited in a smooth compression. The jump is symmetric in I and J, so the
     force stays antisymmetric.
     """
     n = poly_start.shape[0] - 1
@@ -77,7 +79,7 @@ def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha
                 lam = 0.5 * (ci + np.sqrt(g * depth[j]))
                 a = alpha if vr < 0.0 else alpha_expansion
                 jump = vr
-                if limited and vr > 0.0:   # receding nodes: r^T G r at both ends
+                if limited and (vr > 0.0 or switch > 0.0):   # r^T G r at both ends
                     gi = (rx * (grad[i, 0, 0] * rx + grad[i, 0, 1] * ry)
                           + ry * (grad[i, 1, 0] * rx + grad[i, 1, 1] * ry))
                     gj = (rx * (grad[j, 0, 0] * rx + grad[j, 0, 1] * ry)
@@ -85,6 +87,9 @@ def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha
                     # minmod of the two ends and the jump itself: a flat side (a shock) keeps it all
                     if gi * gj > 0.0 and gi * vr > 0.0:
                         jump = vr - np.sign(vr) * min(abs(gi), abs(gj), abs(vr))
+                    if vr < 0.0:   # approaching, with the switch: full at a depth jump
+                        full = min(1.0, abs(depth[i] - depth[j]) / (switch * min(depth[i], depth[j]) + 1e-300))
+                        jump = full * vr + (1.0 - full) * jump
                 pi_ij = -a * lam * jump / np.sqrt(rx * rx + ry * ry + eps2)
                 f = 0.25 * (depth[i] + depth[j]) * pi_ij
                 # an edge reaching over dry land couples no more than edge_cap |r| of it: the whole

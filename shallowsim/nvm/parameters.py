@@ -19,6 +19,10 @@ class NVMParameters:
     alpha_expansion: float = option_number(1.0, minimum=0, help="... where they recede (the source: = alpha)")
     viscosity: str = option_choice("muscl", ("rusanov", "muscl"),
                                    help="muscl (receding jumps of limited reconstructions) | rusanov (node jumps)")
+    viscosity_switch: float = option_number(0.05, minimum=0, maximum=1.0,
+                                            help="muscl: where nodes approach, the limited jump too unless the "
+                                                 "pair's relative depth jump reaches this (a shock), blended by "
+                                                 "min(1, jump / this); 0: the full jump there (off)")
     relax: float = option_number(0.0, minimum=0, maximum=2.0,
                                  help="compatible: mass-cell vertices drift with the pressure of the cells' "
                                       "limited reconstructions at them, relax f~_v / (c h spacing), damping "

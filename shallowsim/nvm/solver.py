@@ -311,7 +311,7 @@ class NVMSolver(Method):
             if limited else self._no_gradient
         force = viscous_forces(cells.poly_start, cells.poly_vert, cells.x, cells.y, cells.label, state.position,
                                velocity, state.depth, self.g, self.params.alpha, self.params.alpha_expansion, eps,
-                               grad, limited, 2.0 if self.fixed_cells else np.inf)
+                               grad, limited, 2.0 if self.fixed_cells else np.inf, self.params.viscosity_switch)
         if self.params.momentum == "compatible":
             mass = self.mass
             bed_at_vertex = self.bed_field(mass.vertices)
