@@ -378,15 +378,16 @@ class NVMSolver(Method):
 
     def _step_areas(self, state) -> np.ndarray:
         """The squared lengths of the time step, per node."""
+        if self.wet_edge:
+            # not at a wet edge: with the mirrored step the energy of a dry-bed dam break grew at its front
+            # (step 11, 4 m spacing: 0.06 %), and the 1D one's triangulation was rebuilt on 707 of 1 958
+            # steps (1 before); the walls' half cells keep that step down
+            return self.cells.area
         if self.params.columns:   # a cross-section moves as one: its length is its width along x
             column_of = state.arrays["column_of"]
             (_, y0), (_, y1) = self.domain.bounds
             width = np.bincount(column_of, self.cells.area) / (y1 - y0)
             return (width ** 2)[column_of]
-        if self.wet_edge:
-            # not at a wet edge: with the mirrored step the energy of a dry-bed dam break grew at its front
-            # (step 11, 4 m spacing: 0.06 %); the walls' half cells keep that step down
-            return self.cells.area
         return walls.mirrored_areas(self.cells.area, state.arrays["node_kind"], state.arrays["corner_position"],
                                     self._vertex_tree, self._corner_shares)
 
