@@ -1161,3 +1161,20 @@ def test_convex_shortcut_of_the_distortion_check_never_passes_a_crossed_polygon(
         if kind == 1:
             assert convex_polygon(ids, vertices)
     assert convex_seen >= 1000
+
+
+def test_time_step_counts_wall_cells_with_their_mirror_images():
+    """walls.mirrored_areas: a slip wall is a plane of symmetry, so the time step sees a wall node's cell
+    with its mirror image (2 x) and a corner node's 2 pi / angle times: 4 at a right angle, 4/3 at the
+    L's re-entrant corner, 6 at an equilateral triangle's corners."""
+    from scipy.spatial import cKDTree
+    from shallowsim.geometry import Domain
+    from shallowsim.nvm import walls
+    ell = Domain(2, np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], dtype=float))
+    np.testing.assert_allclose(walls.corner_shares(ell), [4, 4, 4, 4 / 3, 4, 4], rtol=1e-12)
+    triangle = Domain(2, np.array([[0, 0], [1, 0], [0.5, np.sqrt(3) / 2]]))
+    np.testing.assert_allclose(walls.corner_shares(triangle), [6, 6, 6], rtol=1e-12)
+    kinds = np.array([walls.INTERIOR_NODE, 0, walls.CORNER_NODE, walls.CORNER_NODE])
+    corners = np.array([[0.5, 0.5], [1.0, 0.0], [1.0, 1.0], [0.0, 0.0]])   # the last two on vertices 3 and 0
+    areas = walls.mirrored_areas(np.ones(4), kinds, corners, cKDTree(ell.vertices), walls.corner_shares(ell))
+    np.testing.assert_allclose(areas, [1, 2, 4 / 3, 4], rtol=1e-12)
