@@ -403,7 +403,7 @@ class NVMSolver(Method):
         areas = self._step_areas(state)
         small = int(np.argmin(areas))
         fast = int(np.argmax(signal))
-        return (f"smallest cell {areas[small]:.3g} m^2 (mirrored at walls) at {describe_particle(state, small).replace('particle', 'node')}; "
+        return (f"smallest cell {areas[small]:.3g} m^2 (as the step counts it) at {describe_particle(state, small).replace('particle', 'node')}; "
                 f"fastest signal {signal[fast]:.3g} m/s at {describe_particle(state, fast).replace('particle', 'node')}")
 
     def check(self, state) -> str | None:
