@@ -195,3 +195,52 @@ def row_bands(grid: BucketGrid, radius_max: float) -> np.ndarray:
     rows = max(int(math.ceil(radius_max / grid.cell_size)), 1)
     firsts = np.arange(0, grid.ncy, rows) * grid.ncx
     return np.append(grid.cell_start[firsts], grid.cell_start[-1]).astype(np.int64)
+
+
+@njit(cache=True, parallel=True)
+def in_grid_order(order, source, n_real, position, velocity, ghost_velocity, volume, nominal, bed, smoothing,
+                  margin, support):
+    """The per-particle arrays of the real particles and their ghosts in the grid's sorted order, in one
+    pass (a dozen NumPy gathers were 0.7 ms a step at 1e4 particles): `position` holds the real
+    particles then the ghosts, `order` is the grid's, `source[k]` the real particle sorted position k
+    is or mirrors. Returns positions, velocities, is_real, masses, nominal volumes, beds, smoothing
+    lengths, the lengths the list is built for (margin x l) and the search radii (support x those)."""
+    n = order.shape[0]
+    pos = np.empty((n, 2))
+    vel = np.empty((n, 2))
+    is_real = np.empty(n, dtype=np.bool_)
+    mass = np.empty(n)
+    nominal_sorted = np.empty(n)
+    bed_sorted = np.empty(n)
+    smoothing_sorted = np.empty(n)
+    l_search = np.empty(n)
+    radius = np.empty(n)
+    for k in prange(n):
+        o = order[k]
+        s = source[k]
+        pos[k, 0] = position[o, 0]
+        pos[k, 1] = position[o, 1]
+        is_real[k] = o < n_real
+        if o < n_real:
+            vel[k, 0] = velocity[o, 0]
+            vel[k, 1] = velocity[o, 1]
+        else:
+            vel[k, 0] = ghost_velocity[o - n_real, 0]
+            vel[k, 1] = ghost_velocity[o - n_real, 1]
+        mass[k] = volume[s]
+        nominal_sorted[k] = nominal[s]
+        bed_sorted[k] = bed[s]
+        smoothing_sorted[k] = smoothing[s]
+        l_search[k] = margin * smoothing[s]
+        radius[k] = support * l_search[k]
+    return pos, vel, is_real, mass, nominal_sorted, bed_sorted, smoothing_sorted, l_search, radius
+
+
+@njit(cache=True, parallel=True)
+def to_real(sorted_values, source, is_real, out):
+    """out[source[k]] = sorted_values[k] for the real particles among the sorted ones: a sorted-order
+    result back in the state's order."""
+    for k in prange(sorted_values.shape[0]):
+        if is_real[k]:
+            for c in range(sorted_values.shape[1]):
+                out[source[k], c] = sorted_values[k, c]

@@ -159,27 +159,61 @@ def shepard(pos, mass, depth, smoothing, is_real, offsets, nbr, dim, kind, suppo
         grad_corr[i, 1] = -gy_sum * gnorm / (s * s)
 
 
+# The particle table: one row per particle (real or ghost) with everything a pair reads of it, so a
+# neighbour costs two cache lines instead of one line in each of 13 arrays (array of structs). Columns:
+X, Y, U, V, L, INV_L2, GNORM, CELERITY, MASS, DEPTH, BED, AREA, INV_OMEGA, CORR, GRAD_CX, GRAD_CY = range(16)
+TABLE_WIDTH = 16
+
+
+@njit(cache=True, parallel=True)
+def particle_table(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, dim, norm, g):
+    """The (n, TABLE_WIDTH) table of the pair loop: position, velocity, l, 1 / l^2, the gradient's
+    norm / l^(dim + 2), sqrt(g h), mass, depth, bed, volume m / h, 1 / omega, Shepard C and grad C."""
+    n = pos.shape[0]
+    table = np.empty((n, TABLE_WIDTH))
+    for i in prange(n):
+        l = smoothing[i]
+        table[i, X] = pos[i, 0]
+        table[i, Y] = pos[i, 1]
+        table[i, U] = vel[i, 0]
+        table[i, V] = vel[i, 1]
+        table[i, L] = l
+        table[i, INV_L2] = 1.0 / (l * l)
+        table[i, GNORM] = norm / ipow(l, dim + 2)
+        table[i, CELERITY] = math.sqrt(g * depth[i])
+        table[i, MASS] = mass[i]
+        table[i, DEPTH] = depth[i]
+        table[i, BED] = bed[i]
+        table[i, AREA] = mass[i] / depth[i]
+        table[i, INV_OMEGA] = 1.0 / omega[i]
+        table[i, CORR] = corr[i]
+        table[i, GRAD_CX] = grad_corr[i, 0]
+        table[i, GRAD_CY] = grad_corr[i, 1]
+    return table
+
+
 @njit(cache=True, inline="always")
-def _one_side(i, j, dx, dy, grad, grad_i, grad_j, wbar, pi_ij, mass, depth, bed, area, inv_omega, corr,
-              grad_corr, g, form, correction, moment_fix):
-    """Particle i's terms from its neighbour j (dx, dy = x_i - x_j), as (5.38)-(5.39) and SPEC §2 write
-    them: what i's acceleration loses, and with moment_fix the difference term's sum and first moment.
-    A pair calls it once per side, so the kernel (the costly part) is evaluated once per pair."""
+def _one_side(p, i, j, dx, dy, grad, wbar, pi_ij, viscous, pressure, g, form, correction, moment_fix):
+    """Particle i's terms from its neighbour j (dx, dy = x_i - x_j; p the particle table), as
+    (5.38)-(5.39) and SPEC §2 write them: what i's acceleration loses, and with moment_fix the
+    difference term's sum and first moment. A pair calls it once per side, so the kernel (the costly
+    part) is evaluated once per pair; `viscous` = 2 Pi_ij / (h_i + h_j) and `pressure` =
+    g (grad_i / omega_i + grad_j / omega_j) / 2 are the pair's, the same on both sides."""
     # kernel gradient vector G used by the sums; the corrected one keeps i <-> j
     # antisymmetry in the conservative forms and follows (5.39) literally in the source form
     gxv = grad * dx
     gyv = grad * dy
     if correction != NO_CORRECTION:
-        cfac = corr[j] if form == SOURCE else 0.5 * (corr[i] + corr[j])
+        cfac = p[j, CORR] if form == SOURCE else 0.5 * (p[i, CORR] + p[j, CORR])
         gxv *= cfac
         gyv *= cfac
         if correction == FULL:
             if form == SOURCE:
-                gxv -= wbar * grad_corr[j, 0]
-                gyv -= wbar * grad_corr[j, 1]
+                gxv -= wbar * p[j, GRAD_CX]
+                gyv -= wbar * p[j, GRAD_CY]
             else:
-                gxv += 0.5 * wbar * (grad_corr[i, 0] - grad_corr[j, 0])
-                gyv += 0.5 * wbar * (grad_corr[i, 1] - grad_corr[j, 1])
+                gxv += 0.5 * wbar * (p[i, GRAD_CX] - p[j, GRAD_CX])
+                gyv += 0.5 * wbar * (p[i, GRAD_CY] - p[j, GRAD_CY])
     lose_x = 0.0
     lose_y = 0.0
     px = 0.0
@@ -189,35 +223,39 @@ def _one_side(i, j, dx, dy, grad, grad_i, grad_j, wbar, pi_ij, mass, depth, bed,
     byx = 0.0
     byy = 0.0
     coef = 0.0
+    mj = p[j, MASS]
     if form != SOURCE:
         # the difference term: bed (conservative) or free surface (balanced), g V_j (q_j - q_i)
-        zi = bed[i]
-        diff = g * area[j] * ((bed[j] - zi) if form == CONSERVATIVE else (depth[j] + bed[j] - (depth[i] + zi)))
-        coef = 2.0 * mass[j] * pi_ij / (depth[i] + depth[j])
+        zi = p[i, BED]
+        area_j = p[j, AREA]
+        if form == CONSERVATIVE:
+            diff = g * area_j * (p[j, BED] - zi)
+        else:
+            diff = g * area_j * (p[j, DEPTH] + p[j, BED] - (p[i, DEPTH] + zi))
+        coef = mj * viscous
         if moment_fix:
             px = diff * gxv
             py = diff * gyv
-            bxx = area[j] * gxv * dx
-            bxy = area[j] * gxv * dy
-            byx = area[j] * gyv * dx
-            byy = area[j] * gyv * dy
+            bxx = area_j * gxv * dx
+            bxy = area_j * gxv * dy
+            byx = area_j * gyv * dx
+            byy = area_j * gyv * dy
         else:
             coef += diff
     if form == CONSERVATIVE:
         # viscous and bed terms on the symmetrised gradient; bed by the SPH difference form
         if correction == NO_CORRECTION:
-            p = 0.5 * g * mass[j] * (grad_i * inv_omega[i] + grad_j * inv_omega[j])
-            lose_x = p * dx + coef * gxv
-            lose_y = p * dy + coef * gyv
+            lose_x = mj * pressure * dx + coef * gxv
+            lose_y = mj * pressure * dy + coef * gyv
         else:
-            coef += g * mass[j]
+            coef += g * mj
             lose_x = coef * gxv
             lose_y = coef * gyv
     elif form == BALANCED:
         lose_x = coef * gxv
         lose_y = coef * gyv
     else:
-        coef = area[j] * (g * (depth[i] + bed[i] + depth[j] + bed[j]) + pi_ij)
+        coef = p[j, AREA] * (g * (p[i, DEPTH] + p[i, BED] + p[j, DEPTH] + p[j, BED]) + pi_ij)
         lose_x = coef * gxv
         lose_y = coef * gyv
     return lose_x, lose_y, px, py, bxx, bxy, byx, byy
@@ -263,16 +301,16 @@ def accelerations(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr,
     switched = jump_switch > 0.0
     if specialise is None:
         specialise = pos.shape[0] > SPECIALISE_ABOVE
+    table = particle_table(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, int(dim), norm, g)
     if specialise:
         loop = specialised_loop(int(dim), int(kind), int(form), int(viscosity), int(correction), fix,
                                 bool(reconstruct), switched)
-        loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands, support,
-             shift, norm, g, alpha, beta, eps_rel, vel_grad, acc, jump_switch)
+        loop(table, is_real, offsets, nbr, bands, support, shift, norm, g, alpha, beta, eps_rel, vel_grad, acc,
+             jump_switch)
     else:
-        _generic_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
-                      support, shift, norm, g, alpha, beta, eps_rel, vel_grad, acc, jump_switch,
-                      int(dim), int(kind), int(form), int(viscosity), int(correction), fix, bool(reconstruct),
-                      switched)
+        _generic_loop(table, is_real, offsets, nbr, bands, support, shift, norm, g, alpha, beta, eps_rel, vel_grad,
+                      acc, jump_switch, int(dim), int(kind), int(form), int(viscosity), int(correction), fix,
+                      bool(reconstruct), switched)
 
 
 # particles above which `accelerations` compiles its loop for the configuration: the flags as constants
@@ -287,36 +325,30 @@ def specialised_loop(dim, kind, form, viscosity, correction, fix, reconstruct, s
     on their values)."""
 
     @njit(cache=True, parallel=True)
-    def loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands, support,
-             shift, norm, g, alpha, beta, eps_rel, vel_grad, acc, jump_switch):
-        _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
-                   vel_grad, acc, (support, shift, norm, g, alpha, beta, eps_rel, jump_switch),
+    def loop(table, is_real, offsets, nbr, bands, support, shift, norm, g, alpha, beta, eps_rel, vel_grad, acc,
+             jump_switch):
+        _pair_loop(table, is_real, offsets, nbr, bands, vel_grad, acc,
+                   (support, shift, norm, g, alpha, beta, eps_rel, jump_switch),
                    dim, kind, form, viscosity, correction, fix, reconstruct, switched)
 
     return loop
 
 
 @njit(cache=True, parallel=True)
-def _generic_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
-                  support, shift, norm, g, alpha, beta, eps_rel, vel_grad, acc, jump_switch,
-                  dim, kind, form, viscosity, correction, fix, reconstruct, switched):
-    _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
-               vel_grad, acc, (support, shift, norm, g, alpha, beta, eps_rel, jump_switch),
+def _generic_loop(table, is_real, offsets, nbr, bands, support, shift, norm, g, alpha, beta, eps_rel, vel_grad, acc,
+                  jump_switch, dim, kind, form, viscosity, correction, fix, reconstruct, switched):
+    _pair_loop(table, is_real, offsets, nbr, bands, vel_grad, acc,
+               (support, shift, norm, g, alpha, beta, eps_rel, jump_switch),
                dim, kind, form, viscosity, correction, fix, reconstruct, switched)
 
 
 @njit(cache=True, inline="always")
-def _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is_real, offsets, nbr, bands,
-               vel_grad, acc, numbers,
+def _pair_loop(p, is_real, offsets, nbr, bands, vel_grad, acc, numbers,
                dim, kind, form, viscosity, correction, fix, reconstruct, switched):
-    """The body of `accelerations`, inlined into its generic and specialised loops (the scalars come
-    as one tuple: numba's inliner takes at most 30 arguments)."""
+    """The body of `accelerations`, inlined into its generic and specialised loops, on the particle
+    table `p` (the scalars come as one tuple: numba's inliner takes at most 30 arguments)."""
     support, shift, norm, g, alpha, beta, eps_rel, jump_switch = numbers
-    n = pos.shape[0]
-    wave_speed = np.sqrt(g * depth)
-    area = mass / depth                 # V_j = m_j / h_j
-    inv_omega = 1.0 / omega
-    inv_l2 = 1.0 / (smoothing * smoothing)
+    n = p.shape[0]
     eps_rel2 = 0.25 * eps_rel * eps_rel
     # moment_fix: per particle the difference term's sum (px, py) and the first moment B (bxx bxy byx byy)
     moments = np.zeros((n if fix else 1, 6))
@@ -328,11 +360,14 @@ def _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is
             for i in range(bands[band], bands[band + 1]):
                 if not is_real[i]:
                     continue
-                xi, yi = pos[i, 0], pos[i, 1]
-                ui, vi = vel[i, 0], vel[i, 1]
-                li = smoothing[i]
-                ci = wave_speed[i]
-                gnorm_i = norm / ipow(li, dim + 2)
+                xi, yi = p[i, X], p[i, Y]
+                ui, vi = p[i, U], p[i, V]
+                li = p[i, L]
+                inv_l2_i = p[i, INV_L2]
+                gnorm_i = p[i, GNORM]
+                ci = p[i, CELERITY]
+                hi = p[i, DEPTH]
+                inv_omega_i = p[i, INV_OMEGA]
                 ax = 0.0
                 ay = 0.0
                 px = 0.0
@@ -346,45 +381,50 @@ def _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is
                     both = is_real[j]
                     if both and j <= i:   # a pair of real particles: taken once, from its lower index
                         continue
-                    dx = xi - pos[j, 0]
-                    dy = yi - pos[j, 1]
+                    dx = xi - p[j, X]
+                    dy = yi - p[j, Y]
                     r2 = dx * dx + dy * dy
                     if r2 == 0.0:
                         continue
-                    lj = smoothing[j]
-                    fi, gqi = kernel_q2(kind, r2 * inv_l2[i], dim, support, shift)
+                    lj = p[j, L]
+                    fi, gqi = kernel_q2(kind, r2 * inv_l2_i, dim, support, shift)
                     if lj == li:
                         fj, gqj, gnorm_j = fi, gqi, gnorm_i
                     else:
-                        fj, gqj = kernel_q2(kind, r2 * inv_l2[j], dim, support, shift)
-                        gnorm_j = norm / ipow(lj, dim + 2)
+                        fj, gqj = kernel_q2(kind, r2 * p[j, INV_L2], dim, support, shift)
+                        gnorm_j = p[j, GNORM]
                     grad_i = gnorm_i * gqi        # grad_i W(r, l_i) = grad_i * (dx, dy)
                     grad_j = gnorm_j * gqj
                     if grad_i == 0.0 and grad_j == 0.0:
                         continue
                     grad = 0.5 * (grad_i + grad_j)  # symmetrised kernel gradient
                     lsum = li + lj
-                    vr = (ui - vel[j, 0]) * dx + (vi - vel[j, 1]) * dy
+                    vr = (ui - p[j, U]) * dx + (vi - p[j, V]) * dy
                     if reconstruct:
                         vr = _reconstructed_jump(vr, dx, dy, vel_grad, i, j)
                     if viscosity == RIEMANN:
-                        pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * vr / math.sqrt(r2 + eps_rel2 * lsum * lsum)
+                        pi_ij = -alpha * 0.5 * (ci + p[j, CELERITY]) * vr / math.sqrt(r2 + eps_rel2 * lsum * lsum)
                         if vr < 0.0 and beta > 0.0:   # Monaghan's quadratic term keeps approaching pairs apart
                             mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
                             pi_ij += beta * mu * mu
                     elif vr < 0.0:
                         mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
-                        pi_ij = -alpha * 0.5 * (ci + wave_speed[j]) * mu + beta * mu * mu
+                        pi_ij = -alpha * 0.5 * (ci + p[j, CELERITY]) * mu + beta * mu * mu
                     else:
                         pi_ij = 0.0
                     if switched:
-                        pi_ij *= _jump_factor(depth[i], depth[j], jump_switch)
+                        pi_ij *= _jump_factor(hi, p[j, DEPTH], jump_switch)
                     wbar = 0.0
-                    if correction == FULL:
-                        wbar = 0.5 * norm * (fi / ipow(li, dim) + fj / ipow(lj, dim))
+                    if correction == FULL:   # the mean kernel value: norm / l^dim = GNORM l^2
+                        wbar = 0.5 * (fi * gnorm_i * li * li + fj * gnorm_j * lj * lj)
+                    viscous = 0.0
+                    if form != SOURCE:
+                        viscous = 2.0 * pi_ij / (hi + p[j, DEPTH])
+                    pressure = 0.0
+                    if form == CONSERVATIVE and correction == NO_CORRECTION:
+                        pressure = 0.5 * g * (grad_i * inv_omega_i + grad_j * p[j, INV_OMEGA])
                     tx, ty, tpx, tpy, txx, txy, tyx, tyy = _one_side(
-                        i, j, dx, dy, grad, grad_i, grad_j, wbar, pi_ij, mass, depth, bed, area, inv_omega,
-                        corr, grad_corr, g, form, correction, fix)
+                        p, i, j, dx, dy, grad, wbar, pi_ij, viscous, pressure, g, form, correction, fix)
                     ax -= tx
                     ay -= ty
                     if fix:
@@ -396,8 +436,7 @@ def _pair_loop(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, is
                         byy -= tyy
                     if both:
                         tx, ty, tpx, tpy, txx, txy, tyx, tyy = _one_side(
-                            j, i, -dx, -dy, grad, grad_j, grad_i, wbar, pi_ij, mass, depth, bed, area, inv_omega,
-                            corr, grad_corr, g, form, correction, fix)
+                            p, j, i, -dx, -dy, grad, wbar, pi_ij, viscous, pressure, g, form, correction, fix)
                         acc[j, 0] -= tx
                         acc[j, 1] -= ty
                         if fix:

@@ -23,7 +23,7 @@ from . import kernels, pairs, walls
 from .buffers import ParticleBuffers
 from .seeding import initial_surface, seed
 from .parameters import LIST_GROWTH, SPHParameters
-from .neighbours import build_grid, neighbour_list, neighbour_list_within, row_bands
+from .neighbours import build_grid, in_grid_order, neighbour_list, neighbour_list_within, row_bands, to_real
 
 _FORMS = {"conservative": pairs.CONSERVATIVE, "balanced": pairs.BALANCED, "source": pairs.SOURCE}
 _VISCOSITIES = {"riemann": pairs.RIEMANN, "monaghan": pairs.MONAGHAN}
@@ -296,7 +296,8 @@ class SPHSolver(Method):
         return self.dim, self.kind, self.support, self.shift, self.norm
 
     def _with_ghosts(self, state, velocity, reach):
-        """Positions, velocities and source index of the real particles followed by their ghosts.
+        """Positions of the real particles followed by their ghosts, the ghosts' velocities (mirrored)
+        and the source index of each (the real particle it is or mirrors).
 
         Keeps the ghosts' reflections (`_mirrored`), so vectors and tensors of the same evaluation
         are carried to the same ghosts without mirroring the particles again.
@@ -305,9 +306,10 @@ class SPHSolver(Method):
         self._ghost_source = gsrc
         self.n_ghosts = len(gsrc)
         source = np.concatenate([np.arange(state.n), gsrc])
+        ghost_velocity = walls.reflect_vectors(self._reflection, velocity[gsrc])
         if len(gsrc) == 0:
-            return state.position, velocity, source
-        return np.concatenate([state.position, gpos]), self._mirrored(velocity), source
+            return state.position, ghost_velocity, source
+        return np.concatenate([state.position, gpos]), ghost_velocity, source
 
     def _mirrored(self, vectors):
         """(n, 2) vectors of the real particles followed by their ghosts' mirrors (the last `_with_ghosts`)."""
@@ -330,19 +332,19 @@ class SPHSolver(Method):
         smoothing_length = state.arrays["smoothing_length"]
         l_search = margin * smoothing_length
         reach = self._ghost_reach(state, l_search)
-        pos, vel, source = self._with_ghosts(state, velocity, reach)
-        typical = float(np.median(l_search)) if self.variable else float(l_search[0])
+        pos, ghost_velocity, source = self._with_ghosts(state, velocity, reach)
+        # a typical l from every 8th particle: the grid's cell size needs no exact median (0.2 ms at 1e4)
+        typical = float(np.median(l_search[::8])) if self.variable else float(l_search[0])
         # cells of half the typical support: a query visits less area beyond its disc than with whole ones
         grid = build_grid(pos, 0.5 * self.support * typical, self.dim)
         order = grid.order
         src = source[order]
-        spos = np.ascontiguousarray(pos[order])
-        is_real = order < state.n
-        radius = self.support * l_search[src]
+        spos, svel, is_real, mass, nominal, bed, smoothing, l_cap, radius = in_grid_order(
+            order, src, state.n, pos, velocity, ghost_velocity, state.volume, state.arrays["nominal"], state.bed,
+            smoothing_length, margin, self.support)
         offsets, nbr = self._pair_list(state, spos, radius, is_real, src, grid)
-        return _Work(order, src, is_real, spos, np.ascontiguousarray(vel[order]), state.volume[src],
-                     state.arrays["nominal"][src], state.bed[src], smoothing_length[src], l_search[src], offsets,
-                     nbr, row_bands(grid, float(np.max(radius))))
+        return _Work(order, src, is_real, spos, svel, mass, nominal, bed, smoothing, l_cap, offsets, nbr,
+                     row_bands(grid, float(np.max(radius))))
 
     def _pair_list(self, state, spos, radius, is_real, src, grid):
         """The neighbour list of the real particles, in one pass sized by the last list's counts (with
@@ -430,7 +432,7 @@ class SPHSolver(Method):
                             self.params.eps, self.correction, self.moment_fix, self.reconstruct, vel_grad, acc,
                             self.params.viscosity_switch)
         out = np.empty((state.n, 2))
-        out[work.source[work.is_real]] = acc[work.is_real]
+        to_real(acc, work.source, work.is_real, out)
         if self.dim == 1:
             out[:, 1] = 0.0
         if self.buffers is not None:
