@@ -112,6 +112,7 @@ class SPHSolver(Method):
         # defaults); fitted masses hold the cells' water divided by it (1.0 with area masses)
         self.lattice_sum = 1.0
         self.n_ghosts = 0
+        self._walls = walls.wall_frame(domain) if domain.dim == 2 else None
         self._reflection = np.empty((0, 2, 2))   # the last evaluation's ghosts: reflections, their sources
         self._ghost_source = np.empty(0, dtype=np.int64)
         self._last_work = None   # (positions, neighbourhood) of the last evaluation, reused by the samplers
@@ -302,7 +303,7 @@ class SPHSolver(Method):
         Keeps the ghosts' reflections (`_mirrored`), so vectors and tensors of the same evaluation
         are carried to the same ghosts without mirroring the particles again.
         """
-        gpos, self._reflection, gsrc = walls.ghosts(self.domain, state.position, reach)
+        gpos, self._reflection, gsrc = walls.ghosts(self.domain, state.position, reach, self._walls)
         self._ghost_source = gsrc
         self.n_ghosts = len(gsrc)
         source = np.concatenate([np.arange(state.n), gsrc])

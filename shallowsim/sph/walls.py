@@ -7,6 +7,7 @@ re-entrant corners) are dropped.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -29,7 +30,35 @@ def reflect_vectors(reflection: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     return np.einsum("kab,kb->ka", reflection, vectors)
 
 
-def ghosts(domain: Domain, position: np.ndarray, radius: float):
+class WallFrame(NamedTuple):
+    """A 2D domain's walls as the compiled mirror reads them: segment starts, ends, inward normals, and
+    (wall before, wall after) at each convex corner between two walls."""
+    starts: np.ndarray
+    ends: np.ndarray
+    normals: np.ndarray
+    corners: np.ndarray
+
+
+def wall_frame(domain: Domain) -> WallFrame | None:
+    """The domain's WallFrame (None without walls): fixed with the domain, so a solver builds it once."""
+    edges = domain.edges()
+    walls = [k for k in range(len(edges)) if domain.edge_kinds[k] == "wall"]
+    if not walls:
+        return None
+    slot = {k: w for w, k in enumerate(walls)}
+    corners = []
+    for k in range(len(edges)):
+        prev = (k - 1) % len(edges)
+        if prev in slot and k in slot:
+            t_prev = edges[prev][1] - edges[prev][0]
+            t_cur = edges[k][1] - edges[k][0]
+            if t_prev[0] * t_cur[1] - t_prev[1] * t_cur[0] > 0:   # not a reflex or straight vertex
+                corners.append((slot[prev], slot[k]))
+    return WallFrame(np.array([edges[k][0] for k in walls], dtype=float), np.array([edges[k][1] for k in walls], dtype=float),
+                     np.array([edges[k][2] for k in walls], dtype=float), np.array(corners, dtype=np.int64).reshape(-1, 2))
+
+
+def ghosts(domain: Domain, position: np.ndarray, radius: float, frame: WallFrame | None = None):
     """Ghost positions, their (k, 2, 2) reflections (a vector's mirror is R v, a tensor's R G R) and
     the index of the particle each mirrors.
 
@@ -38,27 +67,18 @@ def ghosts(domain: Domain, position: np.ndarray, radius: float):
     tiles the corner exactly for right angles and approximately otherwise. Ghosts
     that land inside the fluid (re-entrant corners) are discarded. Compiled loops over the
     particles, two a wall, count then fill (whole-array passes were 1.4 ms at 1e4 particles, 0.25 now).
+    `frame` is the domain's wall_frame, when the caller keeps it.
     """
     if domain.dim == 1:
         return _ghosts_1d(domain, position, radius)
-    edges = domain.edges()
-    walls = [k for k in range(len(edges)) if domain.edge_kinds[k] == "wall"]
-    if not walls:
+    if frame is None:
+        frame = wall_frame(domain)
+    if frame is None:
         return np.empty((0, 2)), np.empty((0, 2, 2)), np.empty(0, dtype=np.int64)
-    slot = {k: w for w, k in enumerate(walls)}
-    starts = np.array([edges[k][0] for k in walls], dtype=float)
-    ends = np.array([edges[k][1] for k in walls], dtype=float)
-    normals = np.array([edges[k][2] for k in walls], dtype=float)
-    corners = []   # (wall before, wall after) at each convex corner between two walls
-    for k in range(len(edges)):
-        prev = (k - 1) % len(edges)
-        if prev in slot and k in slot:
-            t_prev = edges[prev][1] - edges[prev][0]
-            t_cur = edges[k][1] - edges[k][0]
-            if t_prev[0] * t_cur[1] - t_prev[1] * t_cur[0] > 0:   # not a reflex or straight vertex
-                corners.append((slot[prev], slot[k]))
-    gp, reflection, src = _mirror(np.ascontiguousarray(position, dtype=float), starts, ends, normals, float(radius),
-                                  np.array(corners, dtype=np.int64).reshape(-1, 2))
+    gp, reflection, src = _mirror(np.ascontiguousarray(position, dtype=float), frame.starts, frame.ends,
+                                  frame.normals, float(radius), frame.corners)
+    if len(frame.corners) == len(frame.starts):   # a convex domain of walls only: every mirror lies outside
+        return gp, reflection, src
     outside = ~domain.contains(gp)
     return gp[outside], reflection[outside], src[outside]
 
@@ -66,11 +86,12 @@ def ghosts(domain: Domain, position: np.ndarray, radius: float):
 @njit(cache=True, inline="always")
 def _near(x, y, x0, y0, sx, sy, length, nx, ny, radius):
     """Distance of (x, y) from the wall's line through (x0, y0), along (sx, sy) of that length with
-    normal (nx, ny), when it is on the inner side, closer than radius and alongside the segment; else -1."""
+    normal (nx, ny), when it is on the inner side, closer than radius and alongside the segment; else -1.
+    A particle on the wall itself has no mirror (it would be the particle again)."""
     rx, ry = x - x0, y - y0
     dist = rx * nx + ry * ny
     along = (rx * sx + ry * sy) / length
-    return dist if 0.0 <= dist < radius and 0.0 <= along <= length else -1.0
+    return dist if 0.0 < dist < radius and 0.0 <= along <= length else -1.0
 
 
 @njit(cache=True)
