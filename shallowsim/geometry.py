@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from .compiled import njit
 
 EDGE_KINDS = ("wall", "inflow", "outflow")
 

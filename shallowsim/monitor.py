@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from numba import njit
+from .compiled import njit
 
 from .durations import hms
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from .compiled import njit
 from scipy.optimize import brentq
 
 

@@ -9,7 +9,7 @@ cells, which conserves the total exactly.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from ..compiled import njit
 
 from ..state import FLUID
 from .interpolation import interpolate_fields

@@ -4,7 +4,7 @@ gradient on the Voronoi cells."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from ..compiled import njit, prange
 
 from .geometry import INTERNAL
 

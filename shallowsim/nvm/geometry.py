@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from ..compiled import njit, prange
 from scipy.spatial import Delaunay
 
 from ..geometry import Domain, points_in_polygon, signed_area

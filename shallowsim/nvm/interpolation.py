@@ -20,7 +20,7 @@ The functions apply the weights to nodal fields directly, so nothing of size
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from ..compiled import njit, prange
 
 LAPLACE = 0
 SIBSON = 1

@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from ..compiled import njit, prange
 from scipy.spatial import ConvexHull, cKDTree
 
 from ..geometry import distance_to_edges

@@ -9,7 +9,7 @@ linear depth in each old cell, since cells at a front are long.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from ..compiled import njit, prange
 
 from .geometry import MAXV, VoronoiCells
 from .masscells import BucketGrid, MassCells, boxes, rank_in_group

@@ -7,7 +7,7 @@ to and on the walls, and the walls close the Green-theorem contour of the cells 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from ..compiled import njit
 from scipy.spatial import cKDTree
 
 from ..geometry import Domain, points_in_polygon

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from ..compiled import njit
 
 GAUSSIAN = 0            # Gaussian shifted to zero at q = kappa and renormalised
 GAUSSIAN_TRUNCATED = 1  # the source's Gaussian (5.32), cut at kappa, not renormalised

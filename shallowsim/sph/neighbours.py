@@ -17,7 +17,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from ..compiled import njit, prange
 
 
 class BucketGrid(NamedTuple):

@@ -16,7 +16,7 @@ import functools
 import math
 
 import numpy as np
-from numba import njit, prange
+from ..compiled import njit, prange
 
 from .kernels import kernel_f_qdf, kernel_q2
 

@@ -10,7 +10,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from ..compiled import njit
 
 from ..geometry import Domain
 
