@@ -166,10 +166,11 @@ X, Y, U, V, L, INV_L2, GNORM, CELERITY, MASS, DEPTH, BED, AREA, INV_OMEGA, CORR,
 TABLE_WIDTH = 16
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def particle_table(pos, vel, mass, depth, smoothing, omega, bed, corr, grad_corr, dim, norm, g):
     """The (n, TABLE_WIDTH) table of the pair loop: position, velocity, l, 1 / l^2, the gradient's
-    norm / l^(dim + 2), sqrt(g h), mass, depth, bed, volume m / h, 1 / omega, Shepard C and grad C."""
+    norm / l^(dim + 2), sqrt(g h), mass, depth, bed, volume m / h, 1 / omega, Shepard C and grad C.
+    Divisions by zero give inf as NumPy's did (the run's checks then report it), not an exception."""
     n = pos.shape[0]
     table = np.empty((n, TABLE_WIDTH))
     for i in prange(n):
