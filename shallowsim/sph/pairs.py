@@ -409,11 +409,9 @@ def _pair_loop(p, is_real, offsets, nbr, bands, vel_grad, acc, numbers,
                         if vr < 0.0 and beta > 0.0:   # Monaghan's quadratic term keeps approaching pairs apart
                             mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
                             pi_ij += beta * mu * mu
-                    elif vr < 0.0:
-                        mu = 0.5 * lsum * vr / (r2 + eps_rel2 * lsum * lsum)
+                    else:   # only approaching pairs (vr < 0); branch-free, as half the pairs of a flow recede
+                        mu = 0.5 * lsum * min(vr, 0.0) / (r2 + eps_rel2 * lsum * lsum)
                         pi_ij = -alpha * 0.5 * (ci + p[j, CELERITY]) * mu + beta * mu * mu
-                    else:
-                        pi_ij = 0.0
                     if switched:
                         pi_ij *= _jump_factor(hi, p[j, DEPTH], jump_switch)
                     wbar = 0.0
