@@ -3,6 +3,8 @@ Rusanov viscosity through the Voronoi edges, limited least-squares gradients, th
 gradient on the Voronoi cells."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from ..compiled import njit, prange
 
@@ -79,17 +81,19 @@ def viscous_forces(poly_start, poly_vert, x, y, label, pos, vel, depth, g, alpha
                 lam = 0.5 * (ci + np.sqrt(g * depth[j]))
                 a = alpha if vr < 0.0 else alpha_expansion
                 jump = vr
-                if limited and (vr > 0.0 or switch > 0.0):   # r^T G r at both ends
+                if limited:   # r^T G r at both ends; selects, not branches, on the sign of vr (random in a flow)
                     gi = (rx * (grad[i, 0, 0] * rx + grad[i, 0, 1] * ry)
                           + ry * (grad[i, 1, 0] * rx + grad[i, 1, 1] * ry))
                     gj = (rx * (grad[j, 0, 0] * rx + grad[j, 0, 1] * ry)
                           + ry * (grad[j, 1, 0] * rx + grad[j, 1, 1] * ry))
                     # minmod of the two ends and the jump itself: a flat side (a shock) keeps it all
-                    if gi * gj > 0.0 and gi * vr > 0.0:
-                        jump = vr - np.sign(vr) * min(abs(gi), abs(gj), abs(vr))
-                    if vr < 0.0:   # approaching, with the switch: full at a depth jump
-                        full = min(1.0, abs(depth[i] - depth[j]) / (switch * min(depth[i], depth[j]) + 1e-300))
-                        jump = full * vr + (1.0 - full) * jump
+                    shrink = min(abs(gi), abs(gj), abs(vr)) if gi * gj > 0.0 and gi * vr > 0.0 else 0.0
+                    reduced = vr - math.copysign(shrink, vr)
+                    # approaching: the full jump, or with the switch the blend, full at a depth jump
+                    full = min(1.0, abs(depth[i] - depth[j]) / (switch * min(depth[i], depth[j]) + 1e-300)) \
+                        if switch > 0.0 else 1.0
+                    weight = full if vr < 0.0 else 0.0
+                    jump = weight * vr + (1.0 - weight) * reduced
                 pi_ij = -a * lam * jump / np.sqrt(rx * rx + ry * ry + eps2)
                 f = 0.25 * (depth[i] + depth[j]) * pi_ij
                 # an edge reaching over dry land couples no more than edge_cap |r| of it: the whole
