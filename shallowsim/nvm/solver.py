@@ -97,7 +97,7 @@ class NVMSolver(Method):
         self.g = float(g)
         self.spacing = float(spacing)
         self.mode = SIBSON if params.interpolation == "sibson" else LAPLACE
-        self._vertex_tree = cKDTree(domain.vertices)   # corner nodes -> their domain vertex
+        self._vertex_tree = cKDTree(domain.vertices)   # corner nodes -> their domain vertex (walls, time step)
         self._corner_shares = walls.corner_shares(domain)
         self.pieces = geo.convex_pieces(domain)
         self.packed = geo.pieces_arrays(self.pieces)
@@ -205,7 +205,7 @@ class NVMSolver(Method):
         balance of work)."""
         kept = self._weights_basis
         if (kept is None or kept[0] is not key[0] or kept[3].shape != state.position.shape
-                or len(kept[1]) != len(key[1]) or not np.array_equal(kept[1], key[1])):
+                or not np.array_equal(kept[1], key[1])):
             fresh = weights(self.tri, points, self._start_triangles(hint_nodes), self.mode, fixed_width=True)
             self._weights_basis = (key[0], key[1], fresh, state.position.copy())
             self.counts["vertex_weights"] += 1
@@ -374,7 +374,7 @@ class NVMSolver(Method):
             velocity[buffered] = self.buffers.velocity_of(frame_of)[buffered]
         walls.slide(velocity, node_kind, self.domain, self.params.columns)
         return walls.keep_on_walls(state.position, velocity, node_kind, state.arrays["corner_position"],
-                                   self.domain, self.spacing)
+                                   self.domain, self.spacing, self._vertex_tree)
 
     def _step_areas(self, state) -> np.ndarray:
         """The squared lengths of the time step, per node."""

@@ -32,7 +32,7 @@ def slide(vectors: np.ndarray, node_kind: np.ndarray, domain: Domain, along_x_on
 
 
 def keep_on_walls(position: np.ndarray, velocity: np.ndarray, node_kind: np.ndarray,
-                  corner_position: np.ndarray, domain: Domain, spacing: float) -> int:
+                  corner_position: np.ndarray, domain: Domain, spacing: float, vertex_tree=None) -> int:
     """Wall nodes back onto their wall segment, corners in place, interior nodes inside the domain
     (reflected); returns how many interior nodes were reflected.
 
@@ -41,12 +41,13 @@ def keep_on_walls(position: np.ndarray, velocity: np.ndarray, node_kind: np.ndar
     corner's node and stops there, as a corner node of a wet domain does: kept off the end, the
     nodes of the two walls would meet in the corner and their cells shrink to nothing. A corner held
     by a node keeps the others CORNER_GAP spacings off, their velocity into it removed there (their
-    cells, and the time step, shrank without bound: 0.4 mm off a corner took the step down 125 x)."""
+    cells, and the time step, shrank without bound: 0.4 mm off a corner took the step down 125 x).
+    `vertex_tree` is a cKDTree of the domain's vertices, when the caller keeps one."""
     vertices = domain.vertices
     held = np.zeros(len(vertices), dtype=np.bool_)
     corners = corner_position[node_kind == CORNER_NODE]
     if len(corners):   # the domain vertex each corner node stands on
-        gap, vertex = cKDTree(vertices).query(corners)
+        gap, vertex = (vertex_tree if vertex_tree is not None else cKDTree(vertices)).query(corners)
         held[vertex[gap <= 1e-9 * float(np.max(np.ptp(vertices, axis=0)))]] = True
     _project_onto_walls(position, velocity, node_kind, corner_position, vertices, held, CORNER_GAP * spacing)
     inner = np.nonzero(node_kind == INTERIOR_NODE)[0]

@@ -307,15 +307,18 @@ class SPHSolver(Method):
         self._ghost_source = gsrc
         self.n_ghosts = len(gsrc)
         source = np.concatenate([np.arange(state.n), gsrc])
-        ghost_velocity = walls.reflect_vectors(self._reflection, velocity[gsrc])
+        ghost_velocity = self._ghost_vectors(velocity)
         if len(gsrc) == 0:
             return state.position, ghost_velocity, source
         return np.concatenate([state.position, gpos]), ghost_velocity, source
 
+    def _ghost_vectors(self, vectors):
+        """The ghosts' mirrors of (n, 2) vectors of the real particles (the last `_with_ghosts`' ghosts)."""
+        return walls.reflect_vectors(self._reflection, vectors[self._ghost_source])
+
     def _mirrored(self, vectors):
-        """(n, 2) vectors of the real particles followed by their ghosts' mirrors (the last `_with_ghosts`)."""
-        ghost_vectors = walls.reflect_vectors(self._reflection, vectors[self._ghost_source])
-        return np.concatenate([vectors, ghost_vectors])
+        """(n, 2) vectors of the real particles followed by their ghosts' mirrors."""
+        return np.concatenate([vectors, self._ghost_vectors(vectors)])
 
     def _ghost_reach(self, state, l_search) -> float:
         """Distance from the walls within which particles need mirrors.
